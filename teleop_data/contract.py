@@ -1,0 +1,140 @@
+"""The observation/action contract (DESIGN §7): one definition for the recorder, the converter,
+the policy, the environment and the rollout.
+
+Frames and units: poses are in the robot torso frame (x forward, y left, z up), metres, unit
+quaternions wxyz; joint values in the actuated order of :data:`teleop_data.robot.ARM_JOINTS`
+(left arm then right arm), rad and rad/s; torques N·m.
+
+Features
+--------
+``observation.vr`` (14)
+    left then right target hand pose as produced by the clutch: position (3) + quaternion (4).
+``observation.state`` (28)
+    14 arm joint positions, then 14 joint velocities (measured, with encoder noise if enabled).
+``observation.task`` (6)
+    task one-hot (3, order :data:`TASKS`), left and right gripper commands in [0, 1] (2),
+    engaged (1): 1.0 when at least one arm's clutch is engaged.
+``action`` (28)
+    14 joint position targets (rad), then 14 feed-forward torques (N·m).
+``observation.environment_state`` (16)
+    box position (3) + quaternion (4), rod position (3) + quaternion (4), door angle (rad),
+    door angular velocity (rad/s); the entries of objects absent from the task are zero.
+Privileged (dataset and critic only, never a policy input)
+    ``privileged.wrench`` (12): true external force (3) and torque (3) at each palm, world frame;
+    ``privileged.hand_pose`` (14): true palm poses; ``privileged.dynamics`` (8): the randomised
+    dynamics parameters (see :data:`DYNAMICS_PARAMS`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TASKS: tuple[str, ...] = ("pick_place", "door", "bimanual_insert")
+
+VR_DIM = 14
+STATE_DIM = 28
+TASK_DIM = 6
+ACTION_DIM = 28
+ENV_STATE_DIM = 16
+WRENCH_DIM = 12
+HAND_POSE_DIM = 14
+DYNAMICS_PARAMS: tuple[str, ...] = (
+    "mass_scale",
+    "friction",
+    "kp_scale",
+    "kd_scale",
+    "latency_s",
+    "encoder_noise_rad",
+    "door_resistance_n",
+    "object_mass_kg",
+)
+DYNAMICS_DIM = len(DYNAMICS_PARAMS)
+
+OBS_VR = "observation.vr"
+OBS_STATE = "observation.state"
+OBS_TASK = "observation.task"
+OBS_ENV = "observation.environment_state"
+ACTION = "action"
+PRIV_WRENCH = "privileged.wrench"
+PRIV_HAND_POSE = "privileged.hand_pose"
+PRIV_DYNAMICS = "privileged.dynamics"
+
+FEATURE_DIMS: dict[str, int] = {
+    OBS_VR: VR_DIM,
+    OBS_STATE: STATE_DIM,
+    OBS_TASK: TASK_DIM,
+    OBS_ENV: ENV_STATE_DIM,
+    ACTION: ACTION_DIM,
+    PRIV_WRENCH: WRENCH_DIM,
+    PRIV_HAND_POSE: HAND_POSE_DIM,
+    PRIV_DYNAMICS: DYNAMICS_DIM,
+}
+POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
+
+
+def validate_task(task: str) -> str:
+    """Return ``task`` if it is known, else raise ValueError listing the valid names."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+    return task
+
+
+def task_one_hot(task: str) -> np.ndarray:
+    """(3,) one-hot of ``task`` in :data:`TASKS` order."""
+    v = np.zeros(len(TASKS))
+    v[TASKS.index(validate_task(task))] = 1.0
+    return v
+
+
+def pack_vr(target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
+    """(2,3) positions and (2,4) quaternions → ``observation.vr`` (14,)."""
+    return np.concatenate([target_pos[0], target_quat[0], target_pos[1], target_quat[1]])
+
+
+def unpack_vr(vr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``observation.vr`` (…, 14) → positions (…, 2, 3), quaternions (…, 2, 4)."""
+    vr = np.asarray(vr)
+    if vr.shape[-1] != VR_DIM:
+        raise ValueError(f"observation.vr must have last dimension {VR_DIM}, got shape {vr.shape}")
+    v = vr.reshape(*vr.shape[:-1], 2, 7)
+    return v[..., :3], v[..., 3:]
+
+
+def pack_state(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """(14,) positions and (14,) velocities → ``observation.state`` (28,)."""
+    return np.concatenate([q, qd])
+
+
+def pack_task(task: str, grippers: np.ndarray, engaged: np.ndarray) -> np.ndarray:
+    """``observation.task`` (6,): one-hot, gripper commands (2,), any-arm-engaged flag."""
+    return np.concatenate(
+        [task_one_hot(task), np.clip(grippers, 0.0, 1.0), [float(np.any(engaged))]]
+    )
+
+
+def split_action(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``action`` (28,) → joint targets (14,), feed-forward torques (14,); checks the shape."""
+    a = np.asarray(action, dtype=float)
+    if a.shape != (ACTION_DIM,):
+        raise ValueError(f"action must have shape ({ACTION_DIM},), got {a.shape}")
+    return a[:14], a[14:]
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """One control tick's observation: what a controller may see (no privileged values)."""
+
+    vr: np.ndarray  # (14,)
+    state: np.ndarray  # (28,)
+    task: np.ndarray  # (6,)
+    environment_state: np.ndarray  # (16,)
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {
+            OBS_VR: self.vr,
+            OBS_STATE: self.state,
+            OBS_TASK: self.task,
+            OBS_ENV: self.environment_state,
+        }

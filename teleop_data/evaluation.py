@@ -1,0 +1,405 @@
+"""Closed-loop evaluation: a controller × tasks × external-force grid, scored from true sim state.
+
+Each (task, force) *cell* runs ``episodes`` episodes of the full teleoperation loop (scripted
+operator → clutch → safety → controller → PD) with the fixed seeds ``seed, seed + 1, …``. The
+seeds are the same for every controller and force level, so two runs of the same grid pair up
+episode by episode (:func:`teleop_data.metrics.paired_difference` on ``per_episode``).
+
+Results are plain JSON-ready dicts: NaN (a metric undefined for an episode, e.g. no hand ever
+engaged) becomes ``None``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import logging
+import math
+import multiprocessing
+import numbers
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+from teleop_data.contract import TASKS
+
+# Aggregate metrics a cell reports, in table order (names as metrics.aggregate gives them).
+CELL_METRICS: tuple[str, ...] = (
+    "success_rate",
+    "tracking_error_cm",
+    "orientation_error_deg",
+    "smoothness_rad_s2",
+    "jerk",
+    "torque_nm",
+    "energy",
+)
+
+_SAFETY_LOGGER = "teleop_data.safety"
+
+
+def controller_spec_error(controller: object) -> str | None:
+    """Why ``controller`` is not a valid controller spec, or None when it is."""
+    if not isinstance(controller, str):
+        return f"controller must be a string, got {controller!r}"
+    if controller in ("ik", "ik_gravity"):
+        return None
+    if controller.startswith("policy:"):
+        if controller.removeprefix("policy:"):
+            return None
+        return "policy controller needs a path: policy:PATH/TO/pretrained_model"
+    from teleop_data.controllers import CONTROLLERS  # lazy: it loads MuJoCo and mink
+
+    return f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}"
+
+
+@dataclass
+class EvalConfig:
+    """One evaluation grid: a controller over ``tasks`` × ``forces_n`` (N at each palm).
+
+    ``episodes`` per cell with seeds ``seed … seed + episodes − 1``; ``jobs`` worker processes
+    run cells in parallel (1: in this process).
+    """
+
+    controller: str = "ik"
+    tasks: tuple[str, ...] = TASKS
+    forces_n: tuple[float, ...] = (0.0,)
+    episodes: int = 50
+    seed: int = 0
+    jobs: int = 1
+
+    def __post_init__(self) -> None:
+        if (err := controller_spec_error(self.controller)) is not None:
+            raise ValueError(f"EvalConfig.controller: {err}")
+        tasks = (self.tasks,) if isinstance(self.tasks, str) else tuple(self.tasks)
+        if not tasks:
+            raise ValueError(f"EvalConfig.tasks must name at least one task; valid: {_tasks()}")
+        for t in tasks:
+            if t not in TASKS:
+                raise ValueError(f"EvalConfig.tasks: unknown task {t!r}; valid: {_tasks()}")
+        self.tasks = tasks
+        forces = (self.forces_n,) if isinstance(self.forces_n, numbers.Real) else self.forces_n
+        forces = tuple(forces)
+        if not forces:
+            raise ValueError("EvalConfig.forces_n must hold at least one force magnitude (N)")
+        for f in forces:
+            if isinstance(f, bool) or not isinstance(f, numbers.Real) or not math.isfinite(f):
+                raise ValueError(f"EvalConfig.forces_n: {f!r} is not a finite force in N")
+            if f < 0:
+                raise ValueError(f"EvalConfig.forces_n: {f!r} must be ≥ 0 N")
+        self.forces_n = tuple(float(f) for f in forces)
+        for name, lo in (("episodes", 1), ("jobs", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+                raise ValueError(f"EvalConfig.{name} must be an integer ≥ {lo}, got {v!r}")
+            setattr(self, name, int(v))
+
+    @property
+    def n_episodes_total(self) -> int:
+        """Episodes over the whole grid."""
+        return len(self.tasks) * len(self.forces_n) * self.episodes
+
+
+def _tasks() -> str:
+    return ", ".join(TASKS)
+
+
+def nan_to_none(obj: Any) -> Any:
+    """``obj`` with every NaN float replaced by None, recursively (dicts, lists, tuples).
+
+    Numpy scalars and arrays become plain Python values / lists, so the result is
+    ``json.dump``-able with ``allow_nan=False`` (±inf is left as it is).
+    """
+    if isinstance(obj, dict):
+        return {k: nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [nan_to_none(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return nan_to_none(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    return obj
+
+
+@contextlib.contextmanager
+def quiet_safety_log(verbose: bool = False) -> Iterator[None]:
+    """Raise the safety layer's logger to ERROR for the block, unless ``verbose``.
+
+    The safety layer warns on every held tick (e.g. before the first controller frame), which in
+    an evaluation of thousands of episodes is noise.
+    """
+    if verbose:
+        yield
+        return
+    log = logging.getLogger(_SAFETY_LOGGER)
+    old = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        log.setLevel(old)
+
+
+def run_cell(
+    controller: str,
+    task: str,
+    force_n: float,
+    episodes: int,
+    seed: int,
+    progress: Callable[[int], object] | None = None,
+    *,
+    verbose: bool = False,
+) -> dict:
+    """Run one evaluation cell: ``episodes`` episodes of ``task`` under palm forces of
+    ``force_n`` N, with seeds ``seed + i``.
+
+    ``progress(1)`` is called after every finished episode (e.g. ``tqdm.update``). Returns a
+    JSON-ready dict (NaN → None) with ``controller``, ``task``, ``force_n``, ``episodes``,
+    ``seeds``, the aggregates of :data:`CELL_METRICS` (see :func:`teleop_data.metrics.aggregate`
+    for their fields and units), ``per_episode`` (each episode's metrics and seed) and ``wall_s``.
+
+    Raises RobotModelError when the G1 model cannot be loaded, ValueError for a bad task or
+    controller, NotImplementedError for a policy controller this build cannot load.
+    """
+    # Heavy imports here, so that importing this module (e.g. for the CLI's argument checks)
+    # does not load MuJoCo and mink.
+    from teleop_data.controllers import make_controller
+    from teleop_data.forces import ForceConfig
+    from teleop_data.loop import TeleopLoop, TickRecord
+    from teleop_data.metrics import TraceRecorder, aggregate, episode_metrics
+    from teleop_data.operators import make_operator
+    from teleop_data.robot import CONTROL_DT
+    from teleop_data.sim import TeleopSim
+
+    if episodes < 1:
+        raise ValueError(f"run_cell: episodes must be ≥ 1, got {episodes}")
+    t0 = time.perf_counter()
+    with quiet_safety_log(verbose):
+        sim = TeleopSim(task, force=ForceConfig(magnitude_n=float(force_n)))
+        ctrl = make_controller(controller)
+        operator = make_operator(task)
+        loop = TeleopLoop(sim, ctrl, operator)
+        capacity = int(math.ceil(sim.task.max_duration_s / CONTROL_DT)) + 1
+        seeds = [int(seed) + i for i in range(episodes)]
+        per_episode: list[dict] = []
+        metrics: list[dict[str, float]] = []
+        for s in seeds:
+            rec = TraceRecorder(CONTROL_DT, capacity=capacity)
+
+            def on_tick(r: TickRecord, rec: TraceRecorder = rec) -> None:
+                rec.append(
+                    r.q,
+                    r.qd,
+                    r.tau,
+                    r.target_pos,
+                    r.target_quat,
+                    r.hand_pos,
+                    r.hand_quat,
+                    r.engaged,
+                )
+
+            status = loop.run_episode(s, on_tick=on_tick)
+            m = episode_metrics(rec.finish(status.success))
+            metrics.append(m)
+            per_episode.append({"seed": s, **m})
+            if progress is not None:
+                progress(1)
+    agg = aggregate(metrics)
+    cell = {
+        "controller": controller,
+        "task": task,
+        "force_n": float(force_n),
+        "episodes": episodes,
+        "seeds": seeds,
+        **{k: agg[k] for k in CELL_METRICS},
+        "per_episode": per_episode,
+        "wall_s": time.perf_counter() - t0,
+    }
+    return nan_to_none(cell)
+
+
+def machine_info() -> dict:
+    """Where an evaluation ran: platform, CPUs, Python and library versions."""
+
+    def version(dist: str) -> str | None:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return None
+
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        usable = os.cpu_count()
+    return {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or None,
+        "cpu_count": os.cpu_count(),
+        "cpu_usable": usable,
+        "python": sys.version.split()[0],
+        "mujoco": version("mujoco"),
+        "mink": version("mink"),
+        "numpy": version("numpy"),
+    }
+
+
+def _worker_init(verbose: bool) -> None:
+    if not verbose:
+        logging.getLogger(_SAFETY_LOGGER).setLevel(logging.ERROR)
+
+
+def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False) -> dict:
+    """Run every (task, force) cell of ``config``; returns a JSON-ready dict.
+
+    Output: ``{"config": asdict(config), "machine": machine_info(), "created": ISO-8601 UTC time,
+    "cells": [run_cell(...) for task in tasks for force in forces_n]}`` (cells in that order
+    whatever order they finish in). ``progress`` shows a tqdm bar over all episodes on stderr;
+    with ``jobs > 1`` it advances per finished cell.
+    """
+    from tqdm import tqdm
+
+    created = datetime.now(UTC).isoformat(timespec="seconds")
+    grid = [(t, f) for t in config.tasks for f in config.forces_n]
+    bar = tqdm(
+        total=config.n_episodes_total,
+        desc=f"evaluate {config.controller}",
+        unit="ep",
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
+    cells: list[dict | None] = [None] * len(grid)
+    c = config
+    try:
+        if c.jobs == 1 or len(grid) == 1:
+            for i, (task, force) in enumerate(grid):
+                bar.set_postfix_str(f"{task} {force:g} N")
+                cells[i] = run_cell(
+                    c.controller, task, force, c.episodes, c.seed, bar.update, verbose=verbose
+                )
+        else:
+            # spawn, not fork: the parent may hold threads (tqdm's monitor) and MuJoCo state.
+            ctx = multiprocessing.get_context("spawn")
+            with cf.ProcessPoolExecutor(
+                max_workers=min(c.jobs, len(grid)),
+                mp_context=ctx,
+                initializer=_worker_init,
+                initargs=(verbose,),
+            ) as pool:
+                futures = {
+                    pool.submit(
+                        run_cell, c.controller, task, force, c.episodes, c.seed, verbose=verbose
+                    ): i
+                    for i, (task, force) in enumerate(grid)
+                }
+                try:
+                    for fut in cf.as_completed(futures):
+                        i = futures[fut]
+                        cells[i] = fut.result()
+                        bar.update(c.episodes)
+                        bar.set_postfix_str(f"done {grid[i][0]} {grid[i][1]:g} N")
+                except BaseException:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+    finally:
+        bar.close()
+    return {
+        "config": nan_to_none(asdict(config)),
+        "machine": machine_info(),
+        "created": created,
+        "cells": cells,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Markdown table
+# --------------------------------------------------------------------------------------------
+
+_DASH = "–"
+
+
+def _num(x: float | None) -> str:
+    """A number with about three significant digits, without exponents for table sizes."""
+    if x is None or not math.isfinite(x):
+        return _DASH
+    a = abs(x)
+    if a >= 100:
+        return f"{x:.0f}"
+    if a >= 10:
+        return f"{x:.1f}"
+    return f"{x:.2f}"
+
+
+def _mean_pm(stats: dict) -> str:
+    """``mean ± half-width`` of a 95 % interval (just the mean when the interval is undefined)."""
+    mean = stats.get("mean")
+    lo, hi = (stats.get("ci95") or [None, None])[:2]
+    if mean is None:
+        return _DASH
+    if lo is None or hi is None:
+        return _num(mean)
+    return f"{_num(mean)} ± {_num((hi - lo) / 2)}"
+
+
+def _success(stats: dict) -> str:
+    mean = stats.get("mean")
+    if mean is None:
+        return _DASH
+    lo, hi = stats.get("ci95") or [None, None]
+    text = f"{100 * mean:.0f}"
+    if lo is not None and hi is not None:
+        text += f" ({100 * lo:.0f}–{100 * hi:.0f})"
+    return text
+
+
+_HEADER = (
+    "controller",
+    "task",
+    "force N",
+    "episodes",
+    "success % (95 % CI)",
+    "tracking cm mean / p95",
+    "orientation deg",
+    "smoothness rad/s²",
+    "jerk rad/s³",
+    "torque N·m",
+    "energy J",
+)
+
+
+def format_table(result: dict) -> str:
+    """Markdown table of an :func:`evaluate` result (or a list of cells), one row per cell.
+
+    Metrics read ``mean ± half-width of the 95 % interval``; success is a percentage with its
+    Wilson interval; ``–`` marks an undefined value.
+    """
+    cells = result["cells"] if isinstance(result, dict) else result
+    rows = [_HEADER, tuple("---" for _ in _HEADER)]
+    for c in cells:
+        tr = c["tracking_error_cm"]
+        rows.append(
+            (
+                c["controller"],
+                c["task"],
+                f"{c['force_n']:g}",
+                str(c["episodes"]),
+                _success(c["success_rate"]),
+                f"{_num(tr.get('mean'))} / {_num(tr.get('p95'))}",
+                _mean_pm(c["orientation_error_deg"]),
+                _mean_pm(c["smoothness_rad_s2"]),
+                _mean_pm(c["jerk"]),
+                _mean_pm(c["torque_nm"]),
+                _mean_pm(c["energy"]),
+            )
+        )
+    return "\n".join("| " + " | ".join(r) + " |" for r in rows)

@@ -1,0 +1,226 @@
+"""The teleoperation loop: input → clutch → safety (input) → controller → safety (output) → PD.
+
+The same loop runs the IK+PD baseline, a learned policy, ``evaluate`` and ``record-session``; a
+recorder observes each :class:`TickRecord` and never feeds anything back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+from teleop_data.controllers import Controller
+from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
+from teleop_data.safety import SafetyConfig, SafetyLayer
+from teleop_data.sim import SceneState, TeleopSim
+from teleop_data.vr_input import BimanualClutch, ButtonEdges, ClutchConfig, ControllerFrame
+
+EVENT_BUTTONS: dict[str, str] = {
+    "A": "save",
+    "B": "discard",
+    "X": "mark_success",
+    "Y": "mark_fail",
+}
+"""Episode controls on the controllers' face buttons (right A/B, left X/Y)."""
+
+
+class InputSource(Protocol):
+    """Where controller frames come from (scripted operator, WebXR)."""
+
+    def reset(self, scene: SceneState, rng: np.random.Generator) -> None: ...
+
+    def poll(self, t: float, scene: SceneState) -> list[ControllerFrame]:
+        """Frames that arrived by control time ``t`` (s) since the last poll, oldest first."""
+        ...
+
+
+@dataclass
+class TickRecord:
+    """Everything one control tick saw and did (true sim state where it says so)."""
+
+    t: float
+    frames: list[ControllerFrame]
+    obs: Observation
+    target_pos: np.ndarray  # (2,3) accepted clutch targets, torso frame
+    target_quat: np.ndarray  # (2,4)
+    engaged: np.ndarray  # (2,) bool
+    grippers: np.ndarray  # (2,)
+    q_command: np.ndarray  # (14,) joint targets sent to the PD
+    tau_ff: np.ndarray  # (14,) feed-forward torques sent to the PD
+    held: np.ndarray  # (2,) bool, safety holds
+    reasons: tuple[str, ...]
+    q: np.ndarray  # (14,) true joint positions after the tick
+    qd: np.ndarray  # (14,)
+    tau: np.ndarray  # (14,) mean motor torque during the tick
+    hand_pos: np.ndarray  # (2,3) true palm poses after the tick
+    hand_quat: np.ndarray  # (2,4)
+    wrench: np.ndarray  # (12,)
+    events: tuple[str, ...]
+    success: bool  # success condition held long enough (latched)
+
+
+@dataclass
+class EpisodeStatus:
+    success: bool = False
+    outcome: str | None = None  # "save" | "discard" once the operator ends the episode
+    marked: str | None = None  # "success" | "fail" when the operator marks it
+    success_streak: int = 0
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+
+class TeleopLoop:
+    """One robot, one task, one controller, one input source."""
+
+    def __init__(
+        self,
+        sim: TeleopSim,
+        controller: Controller,
+        source: InputSource,
+        safety: SafetyConfig | None = None,
+        clutch: ClutchConfig | None = None,
+    ) -> None:
+        self.sim = sim
+        self.controller = controller
+        self.source = source
+        ix = sim.index
+        self.safety = SafetyLayer(safety or SafetyConfig(), ix.q_lower, ix.q_upper, TORQUE_LIMITS)
+        self.clutch = BimanualClutch(clutch)
+        self.buttons = ButtonEdges()
+        self.status = EpisodeStatus()
+        self._frame_time: float | None = None
+        self._grippers = np.zeros(2)
+        self._pending: tuple | None = None
+
+    def reset(self, seed: int) -> dict:
+        """Start an episode: seeded layout, home pose, clutch released; returns the layout."""
+        rng = np.random.default_rng(seed)
+        layout = self.sim.reset(rng)
+        q, _ = self.sim.joint_state()
+        pos, quat = self.sim.hand_poses()
+        self.clutch.reset(pos, quat)
+        self.buttons.reset()
+        self.safety.reset(q, pos, quat, self.sim.t)
+        self.controller.reset(q)
+        self.status = EpisodeStatus()
+        self._frame_time = None
+        self._grippers = np.zeros(2)
+        self._pending = None
+        self.source.reset(self.sim.scene_state(), np.random.default_rng(rng.integers(2**63)))
+        return layout
+
+    def observe(self) -> Observation:
+        """First half of a tick: take the input that arrived, update the clutch, gate the
+        targets, and build the observation a controller acts on."""
+        sim = self.sim
+        t = sim.t
+        scene = sim.scene_state()
+        frames = self.source.poll(t, scene)
+        events: list[str] = []
+        for f in frames:  # a press anywhere within the tick counts
+            for b in self.buttons.update(f):
+                if b in EVENT_BUTTONS:
+                    events.append(EVENT_BUTTONS[b])
+        if frames:
+            newest = frames[-1]
+            states = self.clutch.update(newest, scene.hand_pos, scene.hand_quat)
+            self._frame_time = newest.device_time
+            for k, s in enumerate(states):
+                if s.just_engaged:
+                    self.safety.rebase(k, s.target_pos, s.target_quat)
+            self._grippers = self.clutch.grippers()
+        engaged = self.clutch.engaged()
+        pos, quat = self.clutch.targets()
+        verdict = self.safety.check_input(t, self._frame_time, pos, quat)
+        q, qd = sim.joint_state()
+        obs = Observation(
+            vr=pack_vr(verdict.target_pos, verdict.target_quat),
+            state=pack_state(q, qd),
+            task=pack_task(sim.task.name, self._grippers, engaged),
+            environment_state=sim.environment_state(),
+        )
+        self._pending = (t, frames, events, engaged, verdict, obs)
+        return obs
+
+    @property
+    def active(self) -> np.ndarray:
+        """(2,) bool: arms that follow their targets this tick (engaged, input accepted)."""
+        _, _, _, engaged, verdict, _ = self._pending
+        return engaged & verdict.ok
+
+    def apply(self, q_cmd: np.ndarray, tau_ff: np.ndarray) -> TickRecord:
+        """Second half of a tick: gate the command, run the PD and physics for one period."""
+        if self._pending is None:
+            raise RuntimeError("TeleopLoop.apply() needs observe() first in each tick")
+        t, frames, events, engaged, verdict, obs = self._pending
+        self._pending = None
+        sim = self.sim
+        safe = self.safety.filter_command(q_cmd, tau_ff, obs.state[:14], hold=~verdict.ok)
+        self.controller.sync(safe.q_target)
+        result = sim.step(safe.q_target, safe.tau_ff, self._grippers)
+        self._update_status(t, events)
+        q1, qd1 = sim.joint_state()
+        hp, hq = sim.hand_poses()
+        return TickRecord(
+            t=t,
+            frames=frames,
+            obs=obs,
+            target_pos=np.array(verdict.target_pos),
+            target_quat=np.array(verdict.target_quat),
+            engaged=engaged.copy(),
+            grippers=self._grippers.copy(),
+            q_command=np.array(safe.q_target),
+            tau_ff=np.array(safe.tau_ff),
+            held=np.array(safe.held),
+            reasons=verdict.reasons + safe.reasons,
+            q=q1,
+            qd=qd1,
+            tau=result.tau,
+            hand_pos=hp,
+            hand_quat=hq,
+            wrench=sim.wrench(),
+            events=tuple(events),
+            success=self.status.success,
+        )
+
+    def tick(self) -> TickRecord:
+        """Run one 50 Hz control tick with this loop's controller."""
+        obs = self.observe()
+        q_cmd, tau_ff = self.controller.act(obs, self.active)
+        return self.apply(q_cmd, tau_ff)
+
+    def _update_status(self, t: float, events: list[str]) -> None:
+        st = self.status
+        if self.sim.success():
+            st.success_streak += 1
+            if st.success_streak >= self.sim.task.success_hold_ticks:
+                st.success = True
+        else:
+            st.success_streak = 0
+        for e in events:
+            st.events.append((t, e))
+            if e in ("save", "discard") and st.outcome is None:
+                st.outcome = e
+            elif e == "mark_success":
+                st.marked = "success"
+            elif e == "mark_fail":
+                st.marked = "fail"
+
+    @property
+    def done(self) -> bool:
+        """The operator ended the episode, or its time ran out."""
+        return self.status.outcome is not None or self.sim.t >= self.sim.task.max_duration_s - 1e-9
+
+    def run_episode(self, seed: int, on_tick=None) -> EpisodeStatus:
+        """Reset with ``seed`` and tick until done; ``on_tick(record)`` sees every tick."""
+        self.reset(seed)
+        while not self.done:
+            rec = self.tick()
+            if on_tick is not None:
+                on_tick(rec)
+        return self.status
+
+
+TICKS_PER_SECOND = int(round(1.0 / CONTROL_DT))
