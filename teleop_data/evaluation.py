@@ -268,6 +268,15 @@ def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False
     """
     from tqdm import tqdm
 
+    from teleop_data.robot import menagerie_g1_xml
+
+    # Fail before any bar or worker: a missing robot model or an unloadable policy would
+    # otherwise surface only from inside the first cell (or from every worker at once).
+    menagerie_g1_xml()
+    if config.controller.startswith("policy:"):
+        from teleop_data.controllers import make_controller
+
+        make_controller(config.controller)
     created = datetime.now(UTC).isoformat(timespec="seconds")
     grid = [(t, f) for t in config.tasks for f in config.forces_n]
     bar = tqdm(

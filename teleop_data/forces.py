@@ -2,8 +2,8 @@
 
 A force acts at each palm site through ``mj_applyFT`` into a zeroed ``qfrc_applied`` every
 physics substep, so the joint torques are exactly Jᵀ(q)·F at the current point
-(``xfrc_applied`` would act at the body's centre of mass instead). A profile holds a random force for 3–5 s and ramps linearly to
-the next one.
+(``xfrc_applied`` would act at the body's centre of mass instead). A profile holds a random
+force for 3–5 s and ramps linearly to the next one.
 
 Two ways to size a force:
 
@@ -39,11 +39,11 @@ class ForceConfig:
         if self.alpha is not None and not (0.0 <= self.alpha <= 1.0):
             raise ValueError(f"ForceConfig.alpha must be in [0, 1], got {self.alpha}")
         lo, hi = self.hold_s
-        if not (0 < lo <= hi):
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
             raise ValueError(f"ForceConfig.hold_s must satisfy 0 < lo ≤ hi, got {self.hold_s}")
-        if not (0 <= self.ramp_s <= lo):
-            raise ValueError(f"ForceConfig.ramp_s must be in [0, hold_s[0]], got {self.ramp_s}")
-        if self.start_delay_s < 0:
+        if not (np.isfinite(self.ramp_s) and self.ramp_s >= 0):
+            raise ValueError(f"ForceConfig.ramp_s must be finite and ≥ 0 s, got {self.ramp_s}")
+        if not np.isfinite(self.start_delay_s) or self.start_delay_s < 0:
             raise ValueError(f"ForceConfig.start_delay_s must be ≥ 0, got {self.start_delay_s}")
 
     @property
@@ -100,7 +100,8 @@ class ForceProfile:
         self._prev = self._next
         self._next = self._draw()
         self._seg_start = t0
-        self._seg_len = float(self.rng.uniform(*self.config.hold_s))
+        # The force is held for hold_s after the ramp that leads into it.
+        self._seg_len = self.config.ramp_s + float(self.rng.uniform(*self.config.hold_s))
 
     def force(self, t: float) -> np.ndarray:
         """Force (3,) at time ``t`` (s); call with non-decreasing ``t``."""

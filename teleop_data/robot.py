@@ -112,7 +112,10 @@ def menagerie_g1_xml(entry: str = "g1") -> str:
     except ImportError as e:  # pragma: no cover - a dependency of this project
         raise RobotModelError("mujoco-menagerie is not installed: run `uv sync`") from e
     try:
-        return str(mujoco_menagerie.get("unitree_g1").xml(entry))
+        path = mujoco_menagerie.get("unitree_g1").xml(entry)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist")
+        return str(path)
     except Exception as e:
         root = os.environ.get("MENAGERIE_ROOT")
         hint = (

@@ -84,8 +84,8 @@ class TeleopSim:
         self.t = 0.0
         self._tau_acc = np.zeros(14)
         self._forces = np.zeros((2, 3))
-        self._mat = np.zeros(9)
         self._quat = np.zeros(4)
+        self._hand_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------- episode
     def reset(self, seed: int | np.random.Generator) -> dict:
@@ -99,6 +99,7 @@ class TeleopSim:
         d.qpos[ix.finger_qpos.ravel()] = GRIPPER_OPEN_M
         layout = self.task.reset(m, d, rng)
         mujoco.mj_forward(m, d)
+        self._hand_cache = None
         self._torso_pos = d.xpos[ix.torso_body].copy()
         self._torso_rt = d.xmat[ix.torso_body].reshape(3, 3).T.copy()
         self.f_max = np.stack(
@@ -150,11 +151,18 @@ class TeleopSim:
                 apply_palm_forces(m, d, self._forces, ix.palm_sites, ix.hand_bodies)
             mujoco.mj_step(m, d)
             self._tau_acc += d.qfrc_actuator[ix.dof]
-        # mj_step leaves poses from before its integration: refresh them for the readers.
-        mujoco.mj_kinematics(m, d)
+        # mj_step leaves poses from before its integration: refresh them for the readers, and
+        # the com-based quantities mj_applyFT's Jacobian uses at the next tick's first substep.
+        self.forward_kinematics()
         self._prev_target = q_target.copy()
         self.t += CONTROL_DT
         return TickResult(tau=self._tau_acc / self.substeps, forces=self._forces.copy())
+
+    def forward_kinematics(self) -> None:
+        """Recompute poses (and com quantities) from ``data.qpos``; call after editing it."""
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        self._hand_cache = None
 
     # ----------------------------------------------------------------------------- reading
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -172,6 +180,12 @@ class TeleopSim:
 
     def hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """True palm poses in the torso frame: positions (2,3) m, quaternions (2,4) wxyz."""
+        if self._hand_cache is None:
+            self._hand_cache = self._compute_hand_poses()
+        pos, quat = self._hand_cache
+        return pos.copy(), quat.copy()
+
+    def _compute_hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
         d, ix = self.data, self.index
         pos = (d.site_xpos[ix.palm_sites] - self._torso_pos) @ self._torso_rt.T
         quat = np.empty((2, 4))

@@ -18,6 +18,16 @@ from teleop_data.contract import TASKS
 
 PROG = "evaluate"
 
+DESCRIPTION = """\
+Evaluate a teleoperation controller for the Unitree G1 arms in MuJoCo.
+
+For every task and external palm-force level (one cell each), run episodes of the full loop
+(scripted human operator, clutch, safety layer, controller, motor PD) and report the success
+rate, hand tracking and orientation error, joint smoothness and jerk, torque and energy, each
+with a 95 % interval. Prints a markdown table; --out writes everything as JSON (per-episode
+metrics included, NaN as null).
+"""
+
 EPILOG = """\
 examples:
   evaluate --controller ik --task pick_place --episodes 50 --out results/ik.json
@@ -67,12 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``evaluate`` argument parser."""
     p = argparse.ArgumentParser(
         prog=PROG,
-        description=(
-            "Evaluate a teleoperation controller for the Unitree G1 arms in MuJoCo: for every "
-            "task and external palm-force level, run episodes of the full loop (scripted human "
-            "operator, clutch, safety layer, controller, motor PD) and report success rate, "
-            "hand tracking error, smoothness, jerk, torque and energy with 95 % intervals."
-        ),
+        description=DESCRIPTION,
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

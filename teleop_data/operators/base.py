@@ -16,8 +16,8 @@ generators too, so a script reads like the instructions one would give a person.
 
 from __future__ import annotations
 
+import bisect
 import math
-from collections import deque
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
 
@@ -117,8 +117,8 @@ class ScriptedOperator:
         self.seq = 0
         self.t = scene.t  # operator (device) clock = sim clock; frames carry it as device_time
         self._next_frame_t = scene.t + self.dt
-        self._history: deque[SceneState] = deque(maxlen=64)
-        self._history.append(scene)
+        self._history: list[SceneState] = [scene]
+        self._history_t: list[float] = [scene.t]
         # Controller poses in the WebXR frame: hands held comfortably in front of the chest.
         self.ctrl_pos = np.array([[-0.2, 1.2, -0.35], [0.2, 1.2, -0.35]])
         self.ctrl_quat = np.array([[1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
@@ -132,7 +132,8 @@ class ScriptedOperator:
         self.correction = np.zeros((2, 3))
         self._sent_pos = self.plan_pos.copy()
         self._sent_quat = self.plan_quat.copy()
-        self._plan_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
+        self._plan_hist: list[np.ndarray] = []
+        self._plan_hist_t: list[float] = []
         self._correcting = np.zeros(2, dtype=bool)
         self.engaged_belief = np.zeros(2, dtype=bool)
         self.tremor_f = rng.uniform(*c.tremor_hz, size=(2, 3))
@@ -144,6 +145,9 @@ class ScriptedOperator:
 
     def poll(self, t: float, scene: SceneState) -> list[ControllerFrame]:
         self._history.append(scene)
+        self._history_t.append(scene.t)
+        if len(self._history) > 128:  # keep ~1.3 s of scenes: far more than a reaction delay
+            del self._history[:64], self._history_t[:64]
         frames: list[ControllerFrame] = []
         c = self.config
         while True:
@@ -160,14 +164,8 @@ class ScriptedOperator:
     # ------------------------------------------------------------------ perception
     def see(self) -> SceneState:
         """The newest scene state at least one reaction delay old."""
-        target = self.t - self.delay
-        best = self._history[0]
-        for s in self._history:
-            if s.t <= target:
-                best = s
-            else:
-                break
-        return best
+        i = bisect.bisect_right(self._history_t, self.t - self.delay)
+        return self._history[max(i - 1, 0)]
 
     # ------------------------------------------------------------------ per frame
     def _advance(self) -> None:
@@ -181,14 +179,13 @@ class ScriptedOperator:
 
     def _visual_correction(self) -> None:
         """Integrate the seen error between where a hand should have been and where it was."""
-        self._plan_hist.append((self.t, self.plan_pos.copy()))
+        self._plan_hist.append(self.plan_pos.copy())
+        self._plan_hist_t.append(self.t)
+        if len(self._plan_hist) > 128:
+            del self._plan_hist[:64], self._plan_hist_t[:64]
         seen = self.see()
-        planned_then = self._plan_hist[0][1]
-        for tp, p in self._plan_hist:
-            if tp <= seen.t:
-                planned_then = p
-            else:
-                break
+        i = bisect.bisect_right(self._plan_hist_t, seen.t)
+        planned_then = self._plan_hist[max(i - 1, 0)]
         c = self.config
         for k in range(2):
             if not (self._correcting[k] and self.engaged_belief[k]):
@@ -204,6 +201,10 @@ class ScriptedOperator:
         robot frame to WebXR (a person moves their hand the way they want the robot's to go)."""
         want_pos = self.plan_pos + self.correction
         for k in range(2):
+            if np.array_equal(want_pos[k], self._sent_pos[k]) and np.array_equal(
+                self.plan_quat[k], self._sent_quat[k]
+            ):
+                continue
             dp = want_pos[k] - self._sent_pos[k]
             dq = quat_mul(self.plan_quat[k], quat_conj(self._sent_quat[k]))
             if self.grip[k] > 0.5:
@@ -217,11 +218,12 @@ class ScriptedOperator:
         tt = self.t
         hands = []
         for k, buttons in ((LEFT, {"X", "Y"}), (RIGHT, {"A", "B"})):
-            trem = self.tremor_a[k] * np.sin(
-                2 * np.pi * self.tremor_f[k] * tt + self.tremor_phase[k]
-            )
-            axis = np.sin(2 * np.pi * self.tremor_f[k] * tt * 0.9 + self.tremor_phase[k][::-1])
-            rot = axis_angle_to_quat(axis, self.config.tremor_amp_rad * float(np.linalg.norm(axis)))
+            phase = 2 * np.pi * self.tremor_f[k] * tt + self.tremor_phase[k]
+            trem = self.tremor_a[k] * np.sin(phase)
+            # Rotational tremor: a small rotation vector at the same frequencies.
+            half = 0.5 * self.config.tremor_amp_rad * np.sin(0.9 * phase[::-1])
+            rot = np.array([1.0, half[0], half[1], half[2]])
+            rot /= math.sqrt(1.0 + float(half @ half))
             hands.append(
                 HandInput(
                     position=self.ctrl_pos[k] + trem,

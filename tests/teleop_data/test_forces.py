@@ -68,7 +68,7 @@ def test_apply_palm_forces_zeroes_previous_forces(sim):
     np.testing.assert_array_equal(d.qfrc_applied, 0.0)
 
 
-def test_force_limits_saturate_exactly_one_joint(sim):
+def test_force_limits_bring_the_weakest_joint_to_its_limit(sim):
     sim.reset(0)
     m, d, ix = sim.model, sim.data, sim.index
     for side in range(2):
@@ -141,8 +141,8 @@ def test_profile_holds_last_three_to_five_seconds(magnitude_profile):
     forces, starts = magnitude_profile
     assert len(starts) >= 7
     periods = np.diff(starts)
-    # A hold period runs from the start of one ramp to the next (the ramp is its first 0.5 s).
-    assert np.all((periods >= 3.0) & (periods <= 5.0)), periods
+    # A period runs from the start of one ramp to the next: the 0.5 s ramp, then a 3–5 s hold.
+    assert np.all((periods >= 3.0 + MAG.ramp_s) & (periods <= 5.0 + MAG.ramp_s)), periods
     assert periods.max() - periods.min() > 0.3  # random, not a fixed period
     for t0, t1 in zip(starts[:-1], starts[1:], strict=True):
         hold = forces[(TS >= t0 + MAG.ramp_s + 1e-6) & (TS <= t1)]
@@ -234,7 +234,8 @@ def test_seeded_profiles_are_reproducible():
         ({"hold_s": (0.0, 2.0)}, "hold_s"),
         ({"hold_s": (5.0, 3.0)}, "hold_s"),
         ({"ramp_s": -0.1}, "ramp_s"),
-        ({"ramp_s": 3.5}, "ramp_s"),
+        ({"ramp_s": float("nan")}, "ramp_s"),
+        ({"hold_s": (3.0, float("inf"))}, "hold_s"),
         ({"start_delay_s": -1.0}, "start_delay_s"),
     ],
 )
@@ -243,11 +244,6 @@ def test_force_config_validation_names_the_field(kwargs, field):
         ForceConfig(**kwargs)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: ForceConfig accepts start_delay_s=nan (`nan < 0` is False); the profile "
-    "then applies its first force from t=0 without a ramp",
-)
 def test_force_config_rejects_nan_start_delay():
     with pytest.raises(ValueError, match="ForceConfig.start_delay_s"):
         ForceConfig(magnitude_n=20.0, start_delay_s=float("nan"))

@@ -53,13 +53,16 @@ def test_ik_reaches_a_reachable_target(ik, home_palms, offset):
     assert np.all((np.linalg.norm(off, axis=1) >= 0.05) & (np.linalg.norm(off, axis=1) <= 0.08))
     target = p0 + off
     ik.reset(HOME_Q)
-    for tick in range(100):
+    ticks = 0
+    while ticks < 100:
         ik.solve(target, q0)
+        ticks += 1
         dp, da = pose_errors(*ik.palm_poses(), target, q0)
         if dp.max() < POS_TOL_M and da.max() < ANGLE_TOL_RAD:
             break
-    assert dp.max() < POS_TOL_M, (tick, dp)
-    assert da.max() < ANGLE_TOL_RAD, (tick, np.rad2deg(da))
+    # Measured: 5-6 ticks (the joint-speed limit allows 0.08 rad per tick).
+    assert dp.max() < POS_TOL_M, (ticks, dp)
+    assert da.max() < ANGLE_TOL_RAD, (ticks, np.rad2deg(da))
     # The solution respects the joint ranges.
     m = ik.model
     assert np.all(ik.q >= m.jnt_range[:, 0] - 1e-6) and np.all(ik.q <= m.jnt_range[:, 1] + 1e-6)

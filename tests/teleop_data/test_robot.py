@@ -122,12 +122,6 @@ def test_missing_model_names_menagerie_root(tmp_path, monkeypatch):
         build_robot_spec()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="library bug: menagerie_g1_xml returns a path to a missing g1.xml without checking; "
-    "MjSpec.from_file then raises a bare ValueError outside the RobotModelError wrapper",
-)
 def test_model_folder_without_g1_xml_names_menagerie_root(tmp_path, monkeypatch):
     (tmp_path / "unitree_g1").mkdir()
     monkeypatch.setenv("MENAGERIE_ROOT", str(tmp_path))
