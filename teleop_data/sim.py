@@ -82,7 +82,7 @@ class TeleopSim:
         self._profiles: list[ForceProfile] = []
         self.f_max = np.zeros((2, 3))
         self.t = 0.0
-        self._tau_acc = np.zeros(14)
+        self._tau_acc = np.zeros(self.model.nv)
         self._forces = np.zeros((2, 3))
         self._quat = np.zeros(4)
         self._hand_cache: tuple[np.ndarray, np.ndarray] | None = None
@@ -140,7 +140,8 @@ class TeleopSim:
         opening = GRIPPER_OPEN_M * (1.0 - np.clip(grippers, 0.0, 1.0))
         d.ctrl[ix.fingers[:, 0]] = opening
         d.ctrl[ix.fingers[:, 1]] = opening
-        self._tau_acc[:] = 0.0
+        acc = self._tau_acc
+        acc[:] = 0.0
         forces_on = self.force_config.active
         h = m.opt.timestep
         for k in range(self.substeps):
@@ -150,13 +151,13 @@ class TeleopSim:
                     self._forces[s] = self._profiles[s].force(t)
                 apply_palm_forces(m, d, self._forces, ix.palm_sites, ix.hand_bodies)
             mujoco.mj_step(m, d)
-            self._tau_acc += d.qfrc_actuator[ix.dof]
+            acc += d.qfrc_actuator
         # mj_step leaves poses from before its integration: refresh them for the readers, and
         # the com-based quantities mj_applyFT's Jacobian uses at the next tick's first substep.
         self.forward_kinematics()
         self._prev_target = q_target.copy()
         self.t += CONTROL_DT
-        return TickResult(tau=self._tau_acc / self.substeps, forces=self._forces.copy())
+        return TickResult(tau=acc[ix.dof] / self.substeps, forces=self._forces.copy())
 
     def forward_kinematics(self) -> None:
         """Recompute poses (and com quantities) from ``data.qpos``; call after editing it."""

@@ -42,8 +42,9 @@ def quat_normalize(q: Array) -> Array:
 
 def quat_mul(a: Array, b: Array) -> Array:
     """Hamilton product ``a ⊗ b`` of two wxyz quaternions, shape (4,)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
+    # Python floats: indexing a small ndarray element by element is several times slower.
+    aw, ax, ay, az = a.tolist() if isinstance(a, np.ndarray) else a
+    bw, bx, by, bz = b.tolist() if isinstance(b, np.ndarray) else b
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,

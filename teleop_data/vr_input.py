@@ -78,6 +78,34 @@ class HandInput:
     tracked: bool = True
     emulated_position: bool = False
 
+    @classmethod
+    def trusted(
+        cls,
+        position: Array,
+        orientation: Array,
+        grip: float,
+        trigger: float,
+        buttons: frozenset[str],
+        tracked: bool = True,
+        emulated_position: bool = False,
+    ) -> HandInput:
+        """Build without validation or copies, for in-process producers that already give
+        fresh float arrays of the right shapes and valid buttons (the scripted operator)."""
+        obj = object.__new__(cls)
+        position.setflags(write=False)
+        orientation.setflags(write=False)
+        for name, value in (
+            ("position", position),
+            ("orientation", orientation),
+            ("grip", grip),
+            ("trigger", trigger),
+            ("buttons", buttons),
+            ("tracked", tracked),
+            ("emulated_position", emulated_position),
+        ):
+            object.__setattr__(obj, name, value)
+        return obj
+
     def __post_init__(self) -> None:
         pos = _frozen_vec(self.position, 3, "position", inf_to_nan=True)
         object.__setattr__(self, "position", pos)

@@ -36,6 +36,9 @@ from teleop_data.transforms import (
 from teleop_data.vr_input import ControllerFrame, HandInput
 
 LEFT, RIGHT = 0, 1
+_LEFT_FACE = frozenset({"X", "Y"})
+_RIGHT_FACE = frozenset({"A", "B"})
+_NO_BUTTONS: frozenset[str] = frozenset()
 Steps = Generator[None, None, None]
 PoseFn = Callable[[SceneState], tuple[np.ndarray, np.ndarray]]
 
@@ -215,27 +218,27 @@ class ScriptedOperator:
             self._sent_quat[k] = self.plan_quat[k]
 
     def _emit(self) -> ControllerFrame:
-        tt = self.t
+        phase = 2 * np.pi * self.tremor_f * self.t + self.tremor_phase  # (2, 3)
+        trem = self.tremor_a * np.sin(phase)
+        # Rotational tremor: a small rotation vector at the same frequencies.
+        half = (0.5 * self.config.tremor_amp_rad) * np.sin(0.9 * phase[:, ::-1])
         hands = []
-        for k, buttons in ((LEFT, {"X", "Y"}), (RIGHT, {"A", "B"})):
-            phase = 2 * np.pi * self.tremor_f[k] * tt + self.tremor_phase[k]
-            trem = self.tremor_a[k] * np.sin(phase)
-            # Rotational tremor: a small rotation vector at the same frequencies.
-            half = 0.5 * self.config.tremor_amp_rad * np.sin(0.9 * phase[::-1])
-            rot = np.array([1.0, half[0], half[1], half[2]])
-            rot /= math.sqrt(1.0 + float(half @ half))
+        for k, buttons in ((LEFT, _LEFT_FACE), (RIGHT, _RIGHT_FACE)):
+            hx, hy, hz = half[k].tolist()
+            n = math.sqrt(1.0 + hx * hx + hy * hy + hz * hz)
+            rot = np.array([1.0 / n, hx / n, hy / n, hz / n])
+            pressed = frozenset(self.pressed & buttons) if self.pressed else _NO_BUTTONS
             hands.append(
-                HandInput(
-                    position=self.ctrl_pos[k] + trem,
-                    orientation=quat_mul(rot, self.ctrl_quat[k]),
-                    grip=float(self.grip[k]),
-                    trigger=float(self.trigger[k]),
-                    buttons=frozenset(self.pressed & buttons),
-                    tracked=True,
+                HandInput.trusted(
+                    self.ctrl_pos[k] + trem[k],
+                    quat_mul(rot, self.ctrl_quat[k]),
+                    float(self.grip[k]),
+                    float(self.trigger[k]),
+                    pressed,
                 )
             )
         self.seq += 1
-        return ControllerFrame(left=hands[0], right=hands[1], device_time=tt, seq=self.seq)
+        return ControllerFrame(left=hands[0], right=hands[1], device_time=self.t, seq=self.seq)
 
     # ------------------------------------------------------------------ actions
     def note(self, text: str) -> None:
