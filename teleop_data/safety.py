@@ -205,6 +205,8 @@ class SafetyLayer:
         self._min_rot_dot = math.cos(math.radians(config.max_rot_jump_deg) / 2.0)
 
         self.counts: Counter[str] = Counter()
+        self._holding_before: set[tuple[str, str]] = set()
+        self._holding_now: set[tuple[str, str]] = set()
         self._ready = False
         # Last accepted hand targets, as nested lists (read by the scalar per-tick path) and as
         # read-only arrays (handed out in verdicts).
@@ -297,7 +299,17 @@ class SafetyLayer:
     def _hold(self, reasons: list[str], kind: str, msg: str) -> None:
         self.counts[kind] += 1
         reasons.append(msg)
-        _log.warning("%s", msg)
+        # Warn when a hold starts; while the same hold lasts (a stalled stream is 50 ticks a
+        # second) it goes to debug, and the counters still see every tick.
+        key = (kind, msg.split(":", 1)[0])
+        self._holding_now.add(key)
+        if key in self._holding_before:
+            _log.debug("%s", msg)
+        else:
+            _log.warning("%s", msg)
+
+    def _end_hold_tick(self) -> None:
+        self._holding_before, self._holding_now = self._holding_now, set()
 
     def _clamp(self, reasons: list[str], kind: str, msg: str) -> None:
         self.counts[kind] += 1
@@ -326,6 +338,7 @@ class SafetyLayer:
         operator who leaves the box is not held for it (the target slides along the boundary).
         """
         self._require_ready("check_input")
+        self._end_hold_tick()
         pos = _as_shaped("check_input target_pos", target_pos, (N_ARMS, 3))
         quat = _as_shaped("check_input target_quat", target_quat, (N_ARMS, 4))
         reasons: list[str] = []

@@ -446,3 +446,13 @@ def test_layer_validation():
         layer.check_input(0.0, 0.0, HOME_POS[0], HOME_QUAT)
     with pytest.raises(ValueError, match=r"hold must have shape \(2,\)"):
         layer.filter_command(np.zeros(14), np.zeros(14), np.zeros(14), np.array([True]))
+
+
+def test_a_lasting_hold_warns_once_then_logs_at_debug(caplog):
+    layer = make_layer()
+    with caplog.at_level(logging.DEBUG, logger="teleop_data.safety"):
+        for k in range(5):  # the same jump keeps the left arm held on every tick
+            tick(layer, k + 1, shifted(0, 0.07))
+    holds = [r for r in caplog.records if "pose jump" in r.getMessage()]
+    assert [r.levelname for r in holds] == ["WARNING"] + ["DEBUG"] * 4
+    assert layer.counts["pos_jump"] == 5
