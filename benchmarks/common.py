@@ -57,9 +57,13 @@ def write_section(name: str, body: str) -> None:
     """Replace (or append) the section delimited by ``<!-- name:start -->``/``<!-- name:end -->``
     in docs/benchmarks.md, leaving the other sections alone."""
     DOC.parent.mkdir(parents=True, exist_ok=True)
-    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\nEach section names the machine it ran on.\n"
+    header = "# Benchmarks\n\nEach section names the machine it ran on.\n"
+    text = DOC.read_text() if DOC.exists() else header
     start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
     block = f"{start}\n{body.rstrip()}\n{end}"
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
-    text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
+    if pattern.search(text):
+        text = pattern.sub(lambda _: block, text)
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
     DOC.write_text(text)
