@@ -128,6 +128,17 @@ def main() -> None:
             f"| {task} | {r['env_steps_per_s']:.0f} | {r['physics_only_steps_per_s']:.0f} | "
             f"{ratio:.2f} |"
         )
+    lines += [
+        "",
+        "Reading: both targets are missed on this machine, and the numbers say where the time "
+        "goes. The physics alone (5 substeps of a contact scene at 250 Hz, ~35–45 µs each with "
+        "the box or rod resting in contact) caps a control step at ~5,000 steps/s, half the "
+        "10,000 target, before any Python runs; the rest of an environment step is the scripted "
+        "operator (~0.3 ms for its 1–2 controller frames per tick), clutch, safety and the "
+        "observation, each a few tens of µs of small-array numpy. In the control tick the mink "
+        "solve (QP build in Python plus DAQP) is about half of the median; DESIGN §5 quotes "
+        "0.10–0.14 ms for it on a faster machine, and a 3-element numpy add takes ~0.9 µs here.",
+    ]
     write_section("foundation", "\n".join(lines))
 
 
