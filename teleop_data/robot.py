@@ -156,8 +156,8 @@ def _fit_collision_primitives(spec: mujoco.MjSpec) -> None:
         g.quat = mg.quat.copy()
 
 
-def _add_gripper(spec: mujoco.MjSpec, side: str) -> None:
-    """Two-finger parallel gripper on the wrist yaw link; fingers close along the link's y."""
+def _add_palm(spec: mujoco.MjSpec, side: str) -> mujoco.MjsBody:
+    """Replace the rubber hand by the gripper's palm body, with the ``*_palm`` grasp site."""
     wrist = spec.body(f"{side}_wrist_yaw_link")
     for g in list(wrist.geoms):
         if g.meshname.endswith("rubber_hand"):
@@ -174,6 +174,12 @@ def _add_gripper(spec: mujoco.MjSpec, side: str) -> None:
         group=GRIPPER_GROUP,
     )
     grip.add_site(name=f"{side}_palm", pos=[PALM_OFFSET_M, 0.0, 0.0], size=[0.008, 0, 0], group=4)
+    return grip
+
+
+def _add_gripper(spec: mujoco.MjSpec, side: str) -> None:
+    """Two-finger parallel gripper on the wrist yaw link; fingers close along the link's y."""
+    grip = _add_palm(spec, side)
     for k, direction in ((1, 1.0), (2, -1.0)):
         f = grip.add_body(name=f"{side}_finger{k}", pos=[0.055, 0.0, 0.0])
         f.add_joint(
@@ -274,19 +280,11 @@ def build_robot_spec(
         _add_pd_actuators(spec, gains or PDGains())
     else:
         for side in SIDES:
-            wrist = spec.body(f"{side}_wrist_yaw_link")
-            for g in list(wrist.geoms):
-                if g.meshname.endswith("rubber_hand"):
-                    spec.delete(g)
-            grip = wrist.add_body(name=f"{side}_gripper", pos=[0.07, 0.0, 0.0])
-            grip.add_geom(
-                name=f"{side}_palm_geom",
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[0.02, 0.06, 0.025],
-                mass=0.15,
-                group=3,
-            )
-            grip.add_site(name=f"{side}_palm", pos=[PALM_OFFSET_M, 0.0, 0.0], size=[0.008, 0, 0])
+            _add_palm(spec, side)
+        # mink's collision avoidance skips pairs that fail the contype/conaffinity test: in the
+        # kinematic model every geom may be checked against every other.
+        for g in spec.geoms:
+            g.contype, g.conaffinity = 1, 1
     if not visual:
         for g in list(spec.geoms):
             if g.group == 2:

@@ -188,3 +188,41 @@ def test_inactive_arm_keeps_its_joints(ik, home_palms, active):
 def test_ik_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=f"IKConfig.{field}"):
         IKConfig(**{field: value})
+
+
+def test_hand_torso_collision_avoidance_is_active():
+    """mink drops pairs that fail contype/conaffinity: the IK must keep hand–torso pairs."""
+    import mink
+
+    ik = ArmIK()
+    (limit,) = [lim for lim in ik.limits if isinstance(lim, mink.CollisionAvoidanceLimit)]
+    torso = ik.model.body("torso_link").id
+    bodies = {(ik.model.geom_bodyid[a], ik.model.geom_bodyid[b]) for a, b in limit.geom_id_pairs}
+    for side in ("left", "right"):
+        hand = ik.model.body(f"{side}_gripper").id
+        assert (hand, torso) in bodies or (torso, hand) in bodies
+
+
+def test_a_target_inside_the_torso_keeps_the_palm_outside():
+    ik = ArmIK()
+    p0, q0 = ik.palm_poses()
+    target = p0.copy()
+    target[0] = [0.05, 0.0, 0.0]  # the torso's centre, in the torso frame
+    for _ in range(150):
+        ik.solve(target, q0)
+    import mujoco
+
+    d = mujoco.MjData(ik.model)
+    d.qpos[:] = ik.q
+    mujoco.mj_forward(ik.model, d)
+    torso = ik.model.body("torso_link").id
+    hand = ik.model.body("left_gripper").id
+    fromto = np.zeros(6)
+    dmin = min(
+        mujoco.mj_geomDistance(ik.model, d, a, b, 0.5, fromto)
+        for a in range(ik.model.ngeom)
+        if ik.model.geom_bodyid[a] == hand
+        for b in range(ik.model.ngeom)
+        if ik.model.geom_bodyid[b] == torso
+    )
+    assert dmin > 0.0, f"palm penetrates the torso by {-dmin * 1000:.1f} mm"
