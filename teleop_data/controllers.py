@@ -7,12 +7,13 @@ layer before the motor PD.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import mujoco
 import numpy as np
 
-from teleop_data.contract import Observation, unpack_vr
+from teleop_data.contract import OBS_STATE, OBS_TASK, OBS_VR, Observation, split_action, unpack_vr
 from teleop_data.ik import ArmIK, IKConfig
 from teleop_data.robot import GRIPPER_OPEN_M, RobotIndex, build_robot_spec
 
@@ -96,10 +97,103 @@ def make_controller(spec: str) -> Controller:
     raise ValueError(f"unknown controller {spec!r}; valid: {', '.join(CONTROLLERS)}")
 
 
-def load_policy_controller(path: str) -> Controller:
-    """Load a LeRobot policy checkpoint as a controller (through LeRobot's factory, so the core
-    never imports ``policies/``)."""
-    raise NotImplementedError(
-        f"policy controllers ({path}) need the teleop_lstm LeRobot plugin, which is not part of "
-        "this build yet; use --controller ik or ik_gravity"
+class PolicyController:
+    """A LeRobot policy checkpoint as a controller, in place of IK+PD (same loop, same safety).
+
+    Loaded through LeRobot's factory (its plugin discovery imports the ``teleop_lstm`` package):
+    ``get_policy_class(type).from_pretrained(path, strict=True)`` and
+    ``make_pre_post_processors(config, pretrained_path=path)``. Each tick: the observation as
+    float32 tensors (1, D) → preprocessor (normalisation) → ``select_action`` (the policy carries
+    its recurrent state) → postprocessor → (q_target (14,) rad, tau_ff (14,) N·m) as float64.
+
+    An arm that is not ``active`` holds the last joint command that reached the motors (from
+    :meth:`sync`), as the Controller protocol asks: the policy sees only whether *any* arm is
+    engaged. The policy still runs every tick so its state follows the episode. Rollout uses one
+    torch thread (``torch.set_num_threads(num_threads)``, process-wide).
+    """
+
+    PRETRAINED_FILES: tuple[str, ...] = (
+        "config.json",
+        "model.safetensors",
+        "policy_preprocessor.json",
+        "policy_postprocessor.json",
     )
+    """What a LeRobot ``pretrained_model`` folder must hold."""
+
+    @classmethod
+    def check_folder(cls, path: str | Path) -> Path:
+        """``path`` as a Path if it is a LeRobot ``pretrained_model`` folder, else
+        FileNotFoundError saying what was expected and where."""
+        folder = Path(path).expanduser()
+        hint = (
+            "expected a LeRobot pretrained_model folder holding "
+            f"{', '.join(cls.PRETRAINED_FILES)} (e.g. outputs/bc/checkpoints/last/pretrained_model)"
+        )
+        if not folder.is_dir():
+            raise FileNotFoundError(f"policy:{path}: {folder.resolve()} is not a folder; {hint}")
+        missing = [f for f in cls.PRETRAINED_FILES if not (folder / f).is_file()]
+        if missing:
+            raise FileNotFoundError(
+                f"policy:{path}: {folder.resolve()} lacks {', '.join(missing)}; {hint}"
+            )
+        return folder
+
+    def __init__(self, path: str | Path, device: str = "cpu", num_threads: int = 1) -> None:
+        folder = self.check_folder(path)
+        import torch
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        torch.set_num_threads(num_threads)
+        register_third_party_plugins()  # imports installed lerobot_policy_* plugins
+        try:
+            config = PreTrainedConfig.from_pretrained(folder)
+        except ValueError as e:
+            raise ValueError(
+                f"policy:{path}: cannot read {folder / 'config.json'} ({e}); is the policy's "
+                "LeRobot plugin (for teleop_lstm: lerobot_policy_teleop_lstm) installed?"
+            ) from e
+        config.device = device
+        self.config = config
+        self.policy = get_policy_class(config.type).from_pretrained(
+            folder, config=config, strict=True
+        )
+        self.policy.eval()
+        self.preprocessor, self.postprocessor = make_pre_post_processors(
+            config,
+            pretrained_path=str(folder),
+            preprocessor_overrides={"device_processor": {"device": device}},
+        )
+        self.name = f"policy:{config.type}"
+        self.path = folder
+        self._torch = torch
+        self._hold = np.zeros(14)
+
+    def reset(self, q: np.ndarray) -> None:
+        self.policy.reset()
+        self._hold = np.array(q, dtype=float)
+
+    def act(self, obs: Observation, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        torch = self._torch
+        batch = {
+            OBS_VR: torch.from_numpy(np.asarray(obs.vr, dtype=np.float32)[None]),
+            OBS_STATE: torch.from_numpy(np.asarray(obs.state, dtype=np.float32)[None]),
+            OBS_TASK: torch.from_numpy(np.asarray(obs.task, dtype=np.float32)[None]),
+        }
+        with torch.inference_mode():
+            action = self.postprocessor(self.policy.select_action(self.preprocessor(batch)))
+        q_target, tau_ff = split_action(action[0].numpy())
+        for arm in (0, 1):
+            if not active[arm]:
+                q_target[7 * arm : 7 * arm + 7] = self._hold[7 * arm : 7 * arm + 7]
+        return q_target, tau_ff
+
+    def sync(self, q_command: np.ndarray) -> None:
+        self._hold = np.array(q_command, dtype=float)
+
+
+def load_policy_controller(path: str) -> Controller:
+    """Load a LeRobot policy checkpoint (a ``pretrained_model`` folder) as a controller, through
+    LeRobot's factory, so the core never imports ``policies/``."""
+    return PolicyController(path)

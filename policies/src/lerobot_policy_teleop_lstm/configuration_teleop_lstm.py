@@ -1,0 +1,228 @@
+"""Configuration of the ``teleop_lstm`` policy (a LeRobot 0.6.1 ``PreTrainedConfig``).
+
+Inputs (the contract of :mod:`teleop_data.contract`): ``observation.vr`` (14), ``observation.state``
+(28) and ``observation.task`` (6); output ``action`` (28: 14 joint position targets in rad, then 14
+feed-forward torques in N·m). ``observation.environment_state`` and the ``privileged.*`` features of
+the dataset are never inputs: :meth:`TeleopLSTMConfig.validate_features` drops them.
+
+Training samples are windows of ``train_window`` frames (``observation_delta_indices``) and
+``train_window + 1`` actions (``action_delta_indices``: the extra, older action is the "previous
+action" input of the window's first frame).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
+from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+
+from teleop_data.contract import (
+    ACTION,
+    ACTION_DIM,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    POLICY_INPUTS,
+    STATE_DIM,
+    TASK_DIM,
+    VR_DIM,
+)
+
+ACTIVATIONS: tuple[str, ...] = ("elu", "relu", "silu", "tanh", "gelu")
+NORMALISED_MODES: tuple[NormalizationMode, ...] = (
+    NormalizationMode.MEAN_STD,
+    NormalizationMode.MIN_MAX,
+)
+
+
+def contract_policy_features() -> tuple[dict[str, PolicyFeature], dict[str, PolicyFeature]]:
+    """The (input_features, output_features) of the contract, as LeRobot ``PolicyFeature``s."""
+    inputs = {
+        OBS_VR: PolicyFeature(type=FeatureType.STATE, shape=(VR_DIM,)),
+        OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
+        OBS_TASK: PolicyFeature(type=FeatureType.STATE, shape=(TASK_DIM,)),
+    }
+    outputs = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
+    return inputs, outputs
+
+
+def _check_dims(name: str, dims: list[int]) -> None:
+    if not isinstance(dims, list | tuple) or not dims:
+        raise ValueError(f"TeleopLSTMConfig.{name} must be a non-empty list of sizes, got {dims!r}")
+    for d in dims:
+        if not isinstance(d, int) or d < 1:
+            raise ValueError(f"TeleopLSTMConfig.{name} sizes must be integers ≥ 1, got {dims!r}")
+
+
+@PreTrainedConfig.register_subclass("teleop_lstm")
+@dataclass
+class TeleopLSTMConfig(PreTrainedConfig):
+    """LSTM teleoperation policy: VR-target encoder, proprioception MLP over a short history,
+    task encoder, an MLP trunk, an LSTM, and a Gaussian head (mean + learned log-std).
+
+    Sizes (the defaults give 2,493,304 parameters):
+
+    - ``vr_dims``: encoder of the relative VR encoding (30 values: per hand position, 6-D rotation,
+      velocity and angular velocity of the target, see the modeling module).
+    - ``proprio_dims``: MLP over ``history`` steps of (joint positions 14, velocities 14, previous
+      action 28), newest first.
+    - ``task_dims``: encoder of ``observation.task`` (6).
+    - ``trunk_dims``: the paper's hidden layers of 512 and 256 over the concatenated encodings.
+    - ``lstm_hidden`` × ``lstm_layers``: the recurrent core; ``head_dims``: MLP to the 28 outputs.
+
+    Normalisation (through the processors, from dataset statistics): ``observation.state`` and
+    ``action`` with ``normalization_mapping`` (MEAN_STD or MIN_MAX), their scales floored at
+    ``min_std`` (units of the feature) so a joint or torque that never moved in the data (τ_ff of
+    the IK+PD baseline is all zeros) cannot blow up. ``observation.vr`` is left in metres and unit
+    quaternions (the rotation features need real quaternions; positions are already O(0.1 m)), and
+    ``observation.task`` (a one-hot, gripper commands in [0, 1], an engaged flag) as it is.
+    """
+
+    # Temporal structure.
+    history: int = 5
+    train_window: int = 32
+    burn_in: int = 4
+
+    # Architecture.
+    vr_dims: list[int] = field(default_factory=lambda: [256, 256])
+    proprio_dims: list[int] = field(default_factory=lambda: [512, 256])
+    task_dims: list[int] = field(default_factory=lambda: [64])
+    trunk_dims: list[int] = field(default_factory=lambda: [512, 256])
+    lstm_hidden: int = 512
+    lstm_layers: int = 1
+    head_dims: list[int] = field(default_factory=lambda: [256])
+    activation: str = "elu"
+    layer_norm: bool = True
+    vr_delta_scale: float = 50.0  # 1/s: per-frame target changes → m/s and rad/s at 50 Hz
+
+    # Gaussian head for PPO (normalised action units); BC trains only the mean.
+    log_std_init: float = math.log(0.05)
+
+    # Training (BC).
+    prev_action_noise: float = 0.0  # std, normalised units, added to the previous-action input
+    min_std: float = 1e-2
+    optimizer_lr: float = 1e-3
+    optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 1.0
+    scheduler_warmup_steps: int = 500
+    scheduler_decay_steps: int = 100_000
+    scheduler_decay_lr: float = 1e-4
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("history", "train_window", "lstm_hidden", "lstm_layers"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"TeleopLSTMConfig.{name} must be an integer ≥ 1, got {v!r}")
+        if not isinstance(self.burn_in, int) or not 0 <= self.burn_in < self.train_window:
+            raise ValueError(
+                f"TeleopLSTMConfig.burn_in must be in [0, train_window={self.train_window}), "
+                f"got {self.burn_in!r}"
+            )
+        for name in ("vr_dims", "proprio_dims", "task_dims", "trunk_dims"):
+            _check_dims(name, getattr(self, name))
+        if not isinstance(self.head_dims, list | tuple) or any(
+            not isinstance(d, int) or d < 1 for d in self.head_dims
+        ):
+            raise ValueError(
+                f"TeleopLSTMConfig.head_dims must be a list of sizes ≥ 1 (may be empty), "
+                f"got {self.head_dims!r}"
+            )
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"TeleopLSTMConfig.activation must be one of {', '.join(ACTIVATIONS)}, "
+                f"got {self.activation!r}"
+            )
+        for name in ("vr_delta_scale", "min_std", "optimizer_lr", "scheduler_decay_lr"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"TeleopLSTMConfig.{name} must be finite and > 0, got {v!r}")
+        for name in ("prev_action_noise", "optimizer_weight_decay", "optimizer_grad_clip_norm"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"TeleopLSTMConfig.{name} must be finite and ≥ 0, got {v!r}")
+        if not (math.isfinite(self.log_std_init) and -10.0 <= self.log_std_init <= 2.0):
+            raise ValueError(
+                f"TeleopLSTMConfig.log_std_init must be in [-10, 2], got {self.log_std_init!r}"
+            )
+        for name in ("scheduler_warmup_steps", "scheduler_decay_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"TeleopLSTMConfig.{name} must be an integer ≥ 0, got {v!r}")
+        if self.scheduler_decay_steps <= self.scheduler_warmup_steps:
+            raise ValueError(
+                "TeleopLSTMConfig.scheduler_decay_steps must exceed scheduler_warmup_steps, got "
+                f"{self.scheduler_decay_steps} ≤ {self.scheduler_warmup_steps}"
+            )
+        for kind in ("STATE", "ACTION"):
+            mode = self.normalization_mapping.get(kind)
+            if mode is None or NormalizationMode(mode) not in NORMALISED_MODES:
+                raise ValueError(
+                    f"TeleopLSTMConfig.normalization_mapping[{kind!r}] must be MEAN_STD or "
+                    f"MIN_MAX, got {mode!r}"
+                )
+
+    # ---------------------------------------------------------------- LeRobot hooks
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        """Frames of one training window: the last ``train_window`` up to the sample's frame."""
+        return list(range(1 - self.train_window, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        """One action more than frames: index k is the previous action of frame k and the
+        target of frame k − 1."""
+        return list(range(-self.train_window, 1))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+        )
+
+    def validate_features(self) -> None:
+        """Keep only the contract's policy inputs and check their shapes (and the action's)."""
+        expected_in, expected_out = contract_policy_features()
+        have = dict(self.input_features or {})
+        missing = [k for k in POLICY_INPUTS if k not in have]
+        if missing:
+            raise ValueError(
+                f"teleop_lstm needs input features {', '.join(POLICY_INPUTS)}; missing "
+                f"{', '.join(missing)} (have: {', '.join(have) or 'none'})"
+            )
+        for k, ft in expected_in.items():
+            if tuple(have[k].shape) != ft.shape:
+                raise ValueError(
+                    f"teleop_lstm input {k} must have shape {ft.shape}, got {tuple(have[k].shape)}"
+                )
+        self.input_features = {k: have[k] for k in POLICY_INPUTS}
+        out = dict(self.output_features or {})
+        if ACTION not in out or tuple(out[ACTION].shape) != expected_out[ACTION].shape:
+            got = tuple(out[ACTION].shape) if ACTION in out else None
+            raise ValueError(
+                f"teleop_lstm output {ACTION} must have shape {expected_out[ACTION].shape}, "
+                f"got {got}"
+            )
+        self.output_features = {ACTION: out[ACTION]}

@@ -1,0 +1,93 @@
+"""``policy:PATH`` rollout: a teleop_lstm checkpoint drives the real teleop loop (behind the same
+safety layer) through LeRobot's factory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from policy_helpers import make_config
+
+from teleop_data.controllers import PolicyController, make_controller
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory, synthetic_meta) -> Path:
+    """A pretrained_model folder (untrained tiny policy, processors with the synthetic stats)."""
+    import torch
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+
+    torch.manual_seed(0)
+    cfg = make_config()
+    policy = TeleopLSTMPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=synthetic_meta.stats)
+    path = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
+    policy.save_pretrained(path)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+    return path
+
+
+def test_policy_runs_the_teleop_loop(tiny_checkpoint: Path) -> None:
+    from teleop_data.loop import TeleopLoop
+    from teleop_data.operators import make_operator
+    from teleop_data.robot import TORQUE_LIMITS
+    from teleop_data.sim import TeleopSim
+
+    ctrl = make_controller(f"policy:{tiny_checkpoint}")
+    assert isinstance(ctrl, PolicyController) and ctrl.name == "policy:teleop_lstm"
+    loop = TeleopLoop(TeleopSim("door"), ctrl, make_operator("door"))
+    loop.reset(0)
+    for _ in range(30):
+        rec = loop.tick()
+        assert np.isfinite(rec.q_command).all() and np.isfinite(rec.tau_ff).all()
+        assert (np.abs(rec.tau_ff) <= TORQUE_LIMITS + 1e-9).all()
+        assert np.isfinite(rec.q).all()
+    assert ctrl.policy.carry is not None
+    loop.reset(1)  # a new episode resets the recurrent state
+    assert ctrl.policy.carry is None
+
+
+def test_act_returns_float64_and_holds_inactive_arms(tiny_checkpoint: Path) -> None:
+    from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+
+    ctrl = PolicyController(tiny_checkpoint)
+    q0 = np.linspace(-0.3, 0.3, 14)
+    ctrl.reset(q0)
+    pos = np.array([[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]])
+    quat = np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]])
+    obs = Observation(
+        vr=pack_vr(pos, quat),
+        state=pack_state(q0, np.zeros(14)),
+        task=pack_task("door", np.zeros(2), np.array([True, False])),
+        environment_state=np.zeros(16),
+    )
+    q, tau = ctrl.act(obs, np.array([False, True]))
+    assert q.shape == (14,) and tau.shape == (14,) and q.dtype == tau.dtype == np.float64
+    assert np.array_equal(q[:7], q0[:7])  # left arm inactive: holds
+    assert not np.array_equal(q[7:], q0[7:])  # right arm follows the policy
+    held = q0 + 0.01
+    ctrl.sync(held)
+    q2, _ = ctrl.act(obs, np.array([False, False]))
+    assert np.array_equal(q2, held)
+
+
+def test_bad_paths_say_what_was_expected(tmp_path: Path, tiny_checkpoint: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="not a folder.*config.json, model.safetensors"):
+        make_controller(f"policy:{tmp_path / 'nope'}")
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / "config.json").write_text((tiny_checkpoint / "config.json").read_text())
+    with pytest.raises(FileNotFoundError, match=r"lacks model\.safetensors.*pretrained_model"):
+        PolicyController(partial)
+
+
+def test_evaluate_cell_with_a_policy(tiny_checkpoint: Path) -> None:
+    """One full evaluation episode (door, 20 s) with the policy in place of IK+PD."""
+    from teleop_data.evaluation import run_cell
+
+    cell = run_cell(f"policy:{tiny_checkpoint}", "door", 0.0, 1, 0)
+    assert cell["controller"] == f"policy:{tiny_checkpoint}"
+    assert cell["episodes"] == 1

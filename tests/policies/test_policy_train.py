@@ -1,0 +1,117 @@
+"""Training: ``lerobot-train --policy.type=teleop_lstm`` end to end (subprocess), and a short BC
+run that visibly lowers the loss on the synthetic dataset."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from policy_helpers import REPO_ID, make_config, tiny_cli_flags
+
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+
+
+@pytest.mark.slow
+def test_lerobot_train_writes_a_checkpoint_that_reloads_strictly(
+    synthetic_root: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "bc"
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "HF_LEROBOT_HOME": str(tmp_path / "lerobot_home"),
+        "WANDB_MODE": "disabled",
+    }
+    cmd = [
+        str(LEROBOT_TRAIN),
+        "--policy.type=teleop_lstm",
+        f"--dataset.repo_id={REPO_ID}",
+        f"--dataset.root={synthetic_root}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        "--steps=20",
+        "--batch_size=4",
+        "--save_freq=20",
+        "--log_freq=10",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        *tiny_cli_flags(),
+    ]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-4000:]
+    losses = [float(x) for x in re.findall(r"\bloss:([0-9.]+)", log)]
+    assert len(losses) == 2 and all(x == x and x < 1e3 for x in losses), log[-2000:]
+
+    ckpt = out / "checkpoints" / "000020" / "pretrained_model"
+    for name in (
+        "config.json",
+        "model.safetensors",
+        "train_config.json",
+        "policy_preprocessor.json",
+        "policy_postprocessor.json",
+    ):
+        assert (ckpt / name).is_file(), name
+    assert (out / "checkpoints" / "last").resolve() == ckpt.parent.resolve()
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    cfg = PreTrainedConfig.from_pretrained(ckpt)
+    assert cfg.type == "teleop_lstm" and cfg.lstm_hidden == 24
+    assert list(cfg.input_features) == ["observation.vr", "observation.state", "observation.task"]
+    policy = get_policy_class(cfg.type).from_pretrained(ckpt, config=cfg, strict=True)
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(REPO_ID, root=synthetic_root)
+    policy.reset()
+    for i in range(5):
+        item = ds[i]
+        batch = {k: item[k][None] for k in cfg.input_features}
+        with torch.inference_mode():
+            action = post(policy.select_action(pre(batch)))
+        assert action.shape == (1, 28) and torch.isfinite(action).all()
+
+
+def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_meta) -> None:
+    """A few dozen Adam steps on a fixed handful of LeRobot windows: the masked L2 loss falls."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+
+    torch.manual_seed(0)
+    cfg = make_config()
+    ds = LeRobotDataset(
+        REPO_ID, root=synthetic_root, delta_timestamps=resolve_delta_timestamps(cfg, synthetic_meta)
+    )
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=synthetic_meta.stats)
+    loader = torch.utils.data.DataLoader(
+        ds, batch_size=16, shuffle=True, generator=torch.Generator().manual_seed(0)
+    )
+    batches = []
+    for b in loader:
+        batches.append(pre(b))
+        if len(batches) == 3:
+            break
+    assert batches[0]["action"].shape == (16, cfg.train_window + 1, 28)
+    assert batches[0]["observation.state"].shape == (16, cfg.train_window, 28)
+    policy = TeleopLSTMPolicy(cfg, dataset_meta=synthetic_meta).train()
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
+    losses = []
+    for step in range(90):
+        loss, _ = policy.forward(batches[step % len(batches)])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    first, last = sum(losses[:6]) / 6, sum(losses[-6:]) / 6
+    assert last < 0.4 * first, (first, last)
