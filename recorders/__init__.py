@@ -1,0 +1,5 @@
+"""Recording teleoperation sessions to MCAP: ``record-session``, ``recover-session``,
+``replay-session`` (DESIGN §8, docs/recording.md).
+
+Kept import-light: the writer process starts with ``spawn`` and imports only what it needs.
+"""

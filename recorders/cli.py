@@ -1,0 +1,340 @@
+"""Console scripts: ``record-session``, ``recover-session``, ``replay-session``.
+
+Heavy imports (MuJoCo, mink) happen only after the arguments parse, so ``--help`` and argument
+errors are instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from teleop_data.contract import TASKS
+
+RECORD_DESCRIPTION = """\
+Run a teleoperation session of the Unitree G1's arms in MuJoCo and record every episode to its
+own MCAP file (protobuf; Foxglove schemas for what viewers draw, teleop.v1 for the control tick,
+commands, MuJoCo state, wrenches, controller input and episode events), plus manifest.json.
+
+Defaults: the scripted human-like operator drives IK+PD, headless, faster than real time. The
+episode controls come from the input: A save, B discard, X mark success, Y mark fail (the
+scripted operator presses A at the end of its task; with a human input the terminal keys s, d, y,
+n press them). Files are written as episode_NNNNNN.mcap.part and renamed when the episode ends;
+.part files left by a crash are recovered first (see recover-session).
+"""
+
+RECORD_EPILOG = """\
+examples:
+  record-session --task pick_place --episodes 3 --out recordings/
+  record-session --task door --force 30 --controller ik_gravity --seed 100 --episodes 20
+  record-session --task bimanual_insert --viewer --realtime
+
+Ctrl-C (SIGINT) or SIGTERM ends the current episode cleanly (outcome "interrupted") and stops;
+a second Ctrl-C stops at once and the unfinished file is recovered at the next start.
+Offline, set MENAGERIE_ROOT to a folder holding unitree_g1/ (CI: ../shared/menagerie).
+Exit status: 0 done, 1 runtime failure (robot model, writer, disk), 2 bad arguments or output
+folder, 130 interrupted by SIGINT, 143 by SIGTERM.
+"""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer: {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
+    return v
+
+
+def _nonneg_float(what: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {what}: {text!r}") from None
+        if not math.isfinite(v) or v < 0:
+            raise argparse.ArgumentTypeError(f"{what} must be finite and ≥ 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _positive_float(what: str):
+    def parse(text: str) -> float:
+        v = _nonneg_float(what)(text)
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{what} must be > 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _fail(prog: str, message: str, code: int) -> int:
+    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    return code
+
+
+# ----------------------------------------------------------------------------- record-session
+def build_record_parser() -> argparse.ArgumentParser:
+    """The ``record-session`` argument parser."""
+    p = argparse.ArgumentParser(
+        prog="record-session",
+        description=RECORD_DESCRIPTION,
+        epilog=RECORD_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--task", default="pick_place", help=f"one of {', '.join(TASKS)} (default: pick_place)"
+    )
+    p.add_argument(
+        "--episodes", type=_positive_int, default=1, metavar="N", help="episodes (default: 1)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("recordings"),
+        metavar="DIR",
+        help="output folder, created if missing (default: recordings/)",
+    )
+    p.add_argument(
+        "--controller",
+        default="ik",
+        metavar="SPEC",
+        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder, once the policy "
+        "plugin lands); default: ik",
+    )
+    p.add_argument(
+        "--input",
+        default="scripted",
+        metavar="SOURCE",
+        help="scripted (the task's scripted operator) | webxr (arrives with the WebXR issue); "
+        "default: scripted",
+    )
+    p.add_argument(
+        "--force",
+        type=_nonneg_float("force in N"),
+        default=0.0,
+        metavar="N",
+        help="external force magnitude at each palm, newtons (default: 0)",
+    )
+    p.add_argument(
+        "--seed", type=_nonneg_int, default=0, help="episode i uses seed SEED+i (default: 0)"
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace the ticks to the wall clock (always on for a human input)",
+    )
+    p.add_argument(
+        "--viewer", action="store_true", help="show MuJoCo's passive viewer (needs a display)"
+    )
+    g = p.add_argument_group("recorder")
+    g.add_argument(
+        "--queue-size",
+        type=_positive_int,
+        default=2048,
+        metavar="SLOTS",
+        help="recorder queue capacity in items (one tick each; default: 2048 ≈ 41 s at 50 Hz); "
+        "full queue: ticks are dropped and counted",
+    )
+    g.add_argument(
+        "--flush-interval",
+        type=_positive_float("flush interval in s"),
+        default=1.0,
+        metavar="S",
+        help="flush to the OS at least this often, in wall and in sim time (default: 1); about "
+        "what a crash can lose",
+    )
+    g.add_argument(
+        "--min-free-mb",
+        type=_nonneg_float("free space in MiB"),
+        default=200.0,
+        metavar="MB",
+        help="refuse to start with less free space in DIR; stop cleanly below a quarter of it "
+        "(default: 200)",
+    )
+    g.add_argument(
+        "--status-interval",
+        type=_nonneg_float("status interval in s"),
+        default=2.0,
+        metavar="S",
+        help="seconds between status lines when not on a terminal; 0: every tick (default: 2)",
+    )
+    g.add_argument(
+        "--no-recover",
+        action="store_true",
+        help="leave .part files of earlier crashes alone (default: recover them first)",
+    )
+    p.add_argument("--verbose", action="store_true", help="show the safety layer's warnings")
+    return p
+
+
+def record_main(argv: list[str] | None = None) -> int:
+    """``record-session``; returns the exit status (argument errors exit 2 via argparse)."""
+    prog = "record-session"
+    args = build_record_parser().parse_args(argv)
+    from recorders.storage import OutputDirError, prepare_output_dir
+    from teleop_data.contract import validate_task
+
+    # The cheap checks first, before MuJoCo and mink load (RecordSession repeats them).
+    try:
+        validate_task(args.task)
+        prepare_output_dir(args.out, int(args.min_free_mb * 2**20))
+    except (ValueError, OutputDirError) as e:
+        return _fail(prog, str(e), 2)
+    from recorders.recorder import RecorderConfig, RecorderError
+    from recorders.session import RecordSession, SessionConfig, SessionError
+
+    try:
+        config = SessionConfig(
+            task=args.task,
+            episodes=args.episodes,
+            out=args.out,
+            controller=args.controller,
+            input=args.input,
+            force_n=args.force,
+            seed=args.seed,
+            realtime=args.realtime,
+            viewer=args.viewer,
+            min_free_mb=args.min_free_mb,
+            status_interval_s=args.status_interval,
+            recover=not args.no_recover,
+            verbose=args.verbose,
+            recorder=RecorderConfig(
+                queue_slots=args.queue_size, flush_interval_s=args.flush_interval
+            ),
+        )
+    except ValueError as e:
+        return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
+    from teleop_data.robot import RobotModelError
+
+    try:
+        result = RecordSession(config).run()
+    except (OutputDirError, SessionError, ValueError, NotImplementedError) as e:
+        return _fail(prog, str(e), 2)
+    except (RecorderError, RobotModelError, OSError) as e:
+        return _fail(prog, str(e), 1)
+    except KeyboardInterrupt:
+        return _fail(
+            prog, "interrupted; the unfinished episode is recovered at the next start", 130
+        )
+    saved = sum(e.outcome == "save" for e in result.episodes)
+    print(
+        f"{len(result.episodes)} episode(s) in {config.out} ({saved} saved)"
+        + (f", {len(result.recovered)} recovered first" if result.recovered else "")
+        + (f"; stopped by {result.stopped_by}" if result.stopped_by else "")
+    )
+    return {None: 0, "SIGINT": 130, "SIGTERM": 143}.get(result.stopped_by, 1)
+
+
+# ----------------------------------------------------------------------------- recover-session
+def build_recover_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="recover-session",
+        description="Recover unfinished episode files (*.mcap.part) in a recording folder: each "
+        "is read up to its first broken chunk and rewritten as a valid .mcap with an "
+        "EpisodeEvent RECOVERED; manifest.json marks it recovered. record-session does this "
+        "at start too.",
+        epilog="Exit status: 0 done (also when there was nothing to recover), 1 a file could not "
+        "be recovered, 2 bad arguments.",
+    )
+    p.add_argument("dir", type=Path, metavar="DIR", help="the recording folder")
+    p.add_argument(
+        "--rebuild-manifest",
+        action="store_true",
+        help="also rebuild manifest.json from the episode files' own metadata",
+    )
+    return p
+
+
+def recover_main(argv: list[str] | None = None) -> int:
+    """``recover-session DIR``."""
+    prog = "recover-session"
+    args = build_recover_parser().parse_args(argv)
+    from recorders.manifest import Manifest
+    from recorders.recovery import recover_folder
+    from recorders.storage import FolderLock, OutputDirError
+
+    folder: Path = args.dir
+    if not folder.is_dir():
+        return _fail(prog, f"{folder} is not a folder", 2)
+    try:
+        with FolderLock(folder):
+            manifest = Manifest.rebuild(folder) if args.rebuild_manifest else Manifest.load(folder)
+            for note in manifest.notes:
+                print(f"manifest: {note}", file=sys.stderr)
+            results = recover_folder(folder, manifest)
+            if args.rebuild_manifest:
+                manifest.save()
+    except OutputDirError as e:
+        return _fail(prog, str(e), 2)
+    except Exception as e:
+        return _fail(prog, f"{type(e).__name__}: {e}", 1)
+    for r in results:
+        print(r.describe())
+    if not results:
+        print(f"nothing to recover in {folder}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- replay-session
+def build_replay_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="replay-session",
+        description="Re-simulate a recorded episode from its initial MuJoCo state and its "
+        "recorded commands (joint targets, feed-forward torques, grippers) and print the "
+        "largest deviation from the recorded joint trajectory.",
+        epilog="Exit status: 0 deviation within --tolerance, 1 above it (or a different model), "
+        "2 the file cannot be replayed.",
+    )
+    p.add_argument("file", type=Path, metavar="FILE", help="an episode_NNNNNN.mcap file")
+    p.add_argument("--viewer", action="store_true", help="show the replay in MuJoCo's viewer")
+    p.add_argument("--realtime", action="store_true", help="pace the replay to the wall clock")
+    p.add_argument(
+        "--tolerance",
+        type=_positive_float("tolerance in rad"),
+        default=1e-6,
+        metavar="RAD",
+        help="largest joint deviation accepted (default: 1e-6)",
+    )
+    return p
+
+
+def replay_main(argv: list[str] | None = None) -> int:
+    """``replay-session FILE``."""
+    from recorders.viewer import display_available
+
+    prog = "replay-session"
+    args = build_replay_parser().parse_args(argv)
+    if not args.file.is_file():
+        return _fail(prog, f"{args.file} is not a file", 2)
+    if args.viewer and not display_available():
+        return _fail(prog, "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset)", 2)
+    from recorders.replay import ReplayError, replay_episode
+    from teleop_data.robot import RobotModelError
+
+    try:
+        report = replay_episode(args.file, viewer=args.viewer, realtime=args.realtime)
+    except (ReplayError, ValueError) as e:
+        return _fail(prog, str(e), 2)
+    except RobotModelError as e:
+        return _fail(prog, str(e), 1)
+    print(report.describe(args.tolerance))
+    return 0 if report.ok(args.tolerance) else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(record_main())

@@ -1,0 +1,149 @@
+"""Input sources for ``record-session`` and the terminal keys for episode controls.
+
+``scripted``: the task's scripted human-like operator (it engages, works, and presses A itself).
+``webxr``: a headset through WebXR; it arrives with its own issue, this module holds the hook.
+Episode controls come from the input as face buttons (A save, B discard, X mark success, Y mark
+fail: :data:`teleop_data.loop.EVENT_BUTTONS`); with a human input, keys in the terminal press the
+same buttons (:class:`KeyButtons`), so every control takes the one path through the loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import select
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from teleop_data.loop import EVENT_BUTTONS, InputSource
+from teleop_data.vr_input import LEFT_BUTTONS, ControllerFrame
+
+INPUTS: tuple[str, ...] = ("scripted", "webxr")
+
+TERMINAL_KEYS: dict[str, str] = {"s": "A", "d": "B", "y": "X", "n": "Y"}
+"""Terminal key → controller button: s save, d discard, y mark success, n mark fail."""
+
+
+@dataclass
+class InputBinding:
+    """An input source and how the session treats it (a human input forces real-time pacing)."""
+
+    name: str
+    source: InputSource
+    human: bool
+    config: dict
+
+
+def make_input(spec: str, task: str) -> InputBinding:
+    """The input source ``spec`` (see :data:`INPUTS`) for ``task``.
+
+    Raises ValueError for an unknown name (listing the valid ones) and NotImplementedError for
+    ``webxr``, which arrives with its own issue.
+    """
+    if spec == "scripted":
+        from teleop_data.operators import make_operator
+
+        op = make_operator(task)
+        return InputBinding("scripted", op, human=False, config=dataclasses.asdict(op.config))
+    if spec == "webxr":
+        raise NotImplementedError(
+            "--input webxr arrives with the WebXR issue (a Quest 3 through the browser); "
+            "until then use --input scripted"
+        )
+    raise ValueError(f"unknown input {spec!r}; valid: {', '.join(INPUTS)}")
+
+
+class KeyButtons:
+    """Wraps an input source and adds face-button presses requested from elsewhere (terminal
+    keys) to the frames it delivers. A press is held for ``hold_frames`` frames, then released,
+    so the loop's edge detector sees exactly one press."""
+
+    def __init__(self, source: InputSource, hold_frames: int = 2) -> None:
+        if hold_frames < 1:
+            raise ValueError(f"KeyButtons.hold_frames must be ≥ 1, got {hold_frames}")
+        self.source = source
+        self.hold_frames = hold_frames
+        self._held: dict[str, int] = {}
+        self._released: set[str] = set()
+
+    def press(self, button: str) -> None:
+        """Press ``button`` (one of EVENT_BUTTONS: A, B, X, Y) on the next frames."""
+        if button not in EVENT_BUTTONS:
+            raise ValueError(f"unknown episode button {button!r}; valid: {sorted(EVENT_BUTTONS)}")
+        if button not in self._held:
+            self._held[button] = self.hold_frames
+
+    def reset(self, scene, rng: np.random.Generator) -> None:
+        self._held.clear()
+        self.source.reset(scene, rng)
+
+    def poll(self, t: float, scene) -> list[ControllerFrame]:
+        frames = self.source.poll(t, scene)
+        if not self._held:
+            return frames
+        out = []
+        for f in frames:
+            left = {b for b in self._held if b in LEFT_BUTTONS}
+            right = set(self._held) - left
+            if left:
+                f = dataclasses.replace(
+                    f, left=dataclasses.replace(f.left, buttons=f.left.buttons | left)
+                )
+            if right:
+                f = dataclasses.replace(
+                    f, right=dataclasses.replace(f.right, buttons=f.right.buttons | right)
+                )
+            out.append(f)
+            for b in list(self._held):
+                self._held[b] -= 1
+                if self._held[b] <= 0:
+                    del self._held[b]
+        return out
+
+
+class TerminalKeys:
+    """Single key presses from a terminal without Enter (cbreak mode), read without blocking.
+    A no-op when stdin is not a TTY."""
+
+    def __init__(self, on_key: Callable[[str], None], stream=None) -> None:
+        self.on_key = on_key
+        self.stream = stream or sys.stdin
+        self._saved = None
+
+    @property
+    def active(self) -> bool:
+        return self._saved is not None
+
+    def __enter__(self) -> TerminalKeys:
+        try:
+            import termios
+            import tty
+
+            if self.stream.isatty():
+                fd = self.stream.fileno()
+                self._saved = termios.tcgetattr(fd)
+                tty.setcbreak(fd)
+        except (ImportError, OSError, ValueError):
+            self._saved = None
+        return self
+
+    def poll(self) -> None:
+        """Hand every key typed since the last poll to ``on_key``."""
+        if self._saved is None:
+            return
+        fd = self.stream.fileno()
+        while select.select([fd], [], [], 0)[0]:
+            ch = os.read(fd, 1).decode(errors="ignore")
+            if not ch:
+                return
+            self.on_key(ch)
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is not None:
+            import termios
+
+            termios.tcsetattr(self.stream.fileno(), termios.TCSADRAIN, self._saved)
+            self._saved = None

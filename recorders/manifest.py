@@ -1,0 +1,148 @@
+"""``manifest.json``: one entry per episode file in an output folder.
+
+The converter reads it to choose episodes (``outcome == "save"``, not discarded); the files stay
+the source of truth: every field also sits in the file's own metadata, so a lost or damaged
+manifest is rebuilt from the ``.mcap`` files (:meth:`Manifest.rebuild`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from recorders.storage import EPISODE_PREFIX, atomic_write_json, episode_index
+
+MANIFEST_NAME = "manifest.json"
+MANIFEST_FORMAT = "g1-teleop-manifest/1"
+OUTCOMES = ("save", "discard", "timeout", "interrupted", "incomplete")
+"""``save``/``discard``: the operator's choice; ``timeout``: the task's time limit ended it;
+``interrupted``: the session was stopped (SIGINT/SIGTERM); ``incomplete``: a recovered episode
+whose stream ended before any of those."""
+
+
+@dataclass
+class EpisodeEntry:
+    """One episode file. Times in s; ``drops`` ticks dropped by a full queue."""
+
+    file: str
+    index: int
+    task: str = ""
+    seed: int | None = None
+    controller: str = ""
+    input: str = ""
+    force_n: float = 0.0
+    outcome: str = "incomplete"
+    discarded: bool = False
+    marked: str | None = None
+    success: bool = False
+    duration_s: float = 0.0
+    ticks: int = 0
+    messages: int = 0
+    drops: int = 0
+    recovered: bool = False
+    bytes: int = 0
+    sha256: str = ""
+    model_hash: str = ""
+    started_at: str = ""
+    wall_s: float | None = None
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.outcome not in OUTCOMES:
+            raise ValueError(
+                f"EpisodeEntry.outcome must be one of {', '.join(OUTCOMES)}, got {self.outcome!r}"
+            )
+        self.discarded = self.outcome == "discard"
+
+    @staticmethod
+    def from_dict(d: dict) -> EpisodeEntry:
+        names = {f.name for f in fields(EpisodeEntry)}
+        return EpisodeEntry(**{k: v for k, v in d.items() if k in names})
+
+
+def sha256_file(path: Path, block: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def utc_now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+@dataclass
+class Manifest:
+    """The manifest of one output folder."""
+
+    folder: Path
+    episodes: list[EpisodeEntry] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def path(self) -> Path:
+        return self.folder / MANIFEST_NAME
+
+    @staticmethod
+    def load(folder: Path) -> Manifest:
+        """Read ``folder/manifest.json``; a missing one is empty, a damaged one is set aside
+        (``manifest.json.damaged-<time>``) and rebuilt from the episode files."""
+        folder = Path(folder)
+        path = folder / MANIFEST_NAME
+        if not path.exists():
+            return Manifest(folder)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            if data.get("format") != MANIFEST_FORMAT:
+                raise ValueError(f"unknown manifest format {data.get('format')!r}")
+            return Manifest(folder, [EpisodeEntry.from_dict(e) for e in data["episodes"]])
+        except (ValueError, KeyError, TypeError) as e:
+            aside = path.with_name(f"{MANIFEST_NAME}.damaged-{int(time.time())}")
+            path.rename(aside)
+            m = Manifest.rebuild(folder)
+            m.notes.append(f"{path.name} was unreadable ({e}); kept as {aside.name}, rebuilt")
+            m.save()
+            return m
+
+    @staticmethod
+    def rebuild(folder: Path) -> Manifest:
+        """A manifest made from the metadata of every finished ``episode_*.mcap`` in ``folder``."""
+        from recorders.reading import entry_from_file
+
+        m = Manifest(Path(folder))
+        for p in sorted(Path(folder).glob(f"{EPISODE_PREFIX}*.mcap")):
+            try:
+                m.upsert(entry_from_file(p))
+            except Exception as e:  # one unreadable file must not hide the others
+                m.notes.append(f"{p.name}: not added ({e})")
+        return m
+
+    def upsert(self, entry: EpisodeEntry) -> None:
+        """Add ``entry`` or replace the one for the same file."""
+        for i, e in enumerate(self.episodes):
+            if e.file == entry.file:
+                self.episodes[i] = entry
+                return
+        self.episodes.append(entry)
+        self.episodes.sort(key=lambda e: e.index)
+
+    def next_index(self) -> int:
+        """One past the highest episode index in the manifest or among the folder's files."""
+        used = [e.index for e in self.episodes]
+        used += [
+            i
+            for p in self.folder.glob(f"{EPISODE_PREFIX}*")
+            if (i := episode_index(p.name)) is not None
+        ]
+        return max(used, default=-1) + 1
+
+    def save(self) -> None:
+        """Atomically rewrite the manifest (temporary file, fsync, rename)."""
+        atomic_write_json(
+            self.path,
+            {"format": MANIFEST_FORMAT, "episodes": [asdict(e) for e in self.episodes]},
+        )

@@ -1,0 +1,169 @@
+"""Re-simulating a recorded episode from its initial state and recorded commands.
+
+The simulation is deterministic, so feeding the recorded joint targets, feed-forward torques and
+gripper commands to a scene rebuilt from the episode's metadata (task, seed, forces, gains) must
+reproduce the recorded joint trajectory; the largest deviation says whether it does.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from recorders.reading import iter_messages, read_metadata
+from teleop_data.schemas import METADATA_EPISODE, TOPIC_MUJOCO_STATE, TOPIC_TICK
+
+DEFAULT_TOLERANCE_RAD = 1e-6
+
+
+class ReplayError(RuntimeError):
+    """The file cannot be replayed; the message says why."""
+
+
+@dataclass
+class ReplayReport:
+    """Replay of one episode. Deviations are max |replayed − recorded| (rad for joints)."""
+
+    path: Path
+    ticks: int  # ticks replayed
+    recorded_ticks: int
+    max_deviation_rad: float
+    worst_joint: str
+    worst_tick: int
+    initial_state_deviation: float  # reset with the seed vs the recorded initial MujocoState
+    max_state_deviation: float  # over the recorded MujocoState snapshots (nan if none)
+    model_hash_ok: bool
+    stopped_at_gap: int | None  # first missing tick index (a dropped tick), if any
+
+    def ok(self, tolerance: float = DEFAULT_TOLERANCE_RAD) -> bool:
+        return self.max_deviation_rad <= tolerance and self.model_hash_ok
+
+    def describe(self, tolerance: float = DEFAULT_TOLERANCE_RAD) -> str:
+        lines = [
+            f"{self.path.name}: replayed {self.ticks}/{self.recorded_ticks} ticks",
+            f"  max |q_replay − q_recorded| = {self.max_deviation_rad:.3e} rad "
+            f"({self.worst_joint}, tick {self.worst_tick}); tolerance {tolerance:.1e} rad",
+            f"  initial state vs seed reset: {self.initial_state_deviation:.3e}; "
+            f"MujocoState snapshots: {self.max_state_deviation:.3e}",
+        ]
+        if not self.model_hash_ok:
+            lines.append("  model hash differs from the recording (other MuJoCo or menagerie?)")
+        if self.stopped_at_gap is not None:
+            lines.append(f"  stopped at tick {self.stopped_at_gap}: dropped from the recording")
+        lines.append("  OK" if self.ok(tolerance) else "  MISMATCH")
+        return "\n".join(lines)
+
+
+def build_scene(episode_meta: dict[str, str]):
+    """The TeleopSim an episode was recorded with, from its ``episode`` metadata."""
+    from teleop_data.forces import ForceConfig
+    from teleop_data.robot import PDGains
+    from teleop_data.sim import TeleopSim
+
+    try:
+        force = json.loads(episode_meta["force"])
+        force["hold_s"] = tuple(force["hold_s"])
+        gains = json.loads(episode_meta["gains"])
+        return TeleopSim(
+            episode_meta["task"],
+            visual=episode_meta.get("visual") == "True",
+            gains=PDGains(kp=tuple(gains["kp"]), kd=tuple(gains["kd"])),
+            force=ForceConfig(**force),
+        )
+    except (KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ReplayError(f"the episode metadata lacks what a replay needs ({e!r})") from e
+
+
+def replay_episode(path: Path, *, viewer: bool = False, realtime: bool = False) -> ReplayReport:
+    """Replay ``path`` (a finished ``.mcap``; recover a ``.part`` first) and compare."""
+    import mujoco
+
+    from teleop_data.robot import ARM_JOINTS, CONTROL_DT, model_hash
+
+    path = Path(path)
+    if path.name.endswith(".part"):
+        raise ReplayError(f"{path.name} is unfinished: run recover-session on its folder first")
+    try:
+        meta = read_metadata(path)
+    except Exception as e:
+        raise ReplayError(f"cannot read {path} as a finished MCAP file: {e}") from e
+    if METADATA_EPISODE not in meta:
+        raise ReplayError(f"{path.name} has no '{METADATA_EPISODE}' metadata: not an episode")
+    ep = meta[METADATA_EPISODE]
+    sim = build_scene(ep)
+    sim.reset(np.random.default_rng(int(ep["seed"])))  # as TeleopLoop.reset does
+    m, d = sim.model, sim.data
+    hash_ok = model_hash(m) == ep.get("model_hash")
+
+    ticks, states = [], []
+    for msg in iter_messages(path, topics=[TOPIC_TICK, TOPIC_MUJOCO_STATE]):
+        (ticks if msg.topic == TOPIC_TICK else states).append(msg.message)
+    initial = next((s for s in states if s.tick == 0), None)
+    if initial is None:
+        raise ReplayError(f"{path.name} has no initial MujocoState (tick 0)")
+    spec = initial.spec
+    now = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, now, spec)
+    rec0 = np.array(initial.state)
+    if rec0.shape != now.shape:
+        raise ReplayError(
+            f"recorded state has {rec0.size} values, this model's has {now.size}: "
+            "the scene differs from the recording's"
+        )
+    init_dev = float(np.max(np.abs(now - rec0))) if now.size else 0.0
+    mujoco.mj_setState(m, d, rec0, spec)
+    mujoco.mj_forward(m, d)
+    by_tick = {s.tick: np.array(s.state) for s in states}
+
+    v = None
+    if viewer:
+        from recorders.viewer import ViewerMirror
+
+        v = ViewerMirror(ep["task"], m).open()
+    idx = sim.index.qpos
+    max_dev, worst_j, worst_t = 0.0, 0, 0
+    state_dev = float("nan")
+    gap = None
+    done = 0
+    wall0 = time.monotonic()
+    try:
+        for i, t in enumerate(ticks):
+            if t.tick != i:
+                gap = i
+                break
+            sim.step(np.array(t.q_command), np.array(t.tau_ff), np.array(t.grippers))
+            dev = np.abs(d.qpos[idx] - np.array(t.q))
+            j = int(np.argmax(dev))
+            if dev[j] > max_dev:
+                max_dev, worst_j, worst_t = float(dev[j]), j, i
+            done = i + 1
+            snap = by_tick.get(done)
+            if snap is not None and done > 0:
+                mujoco.mj_getState(m, d, now, spec)
+                sd = float(np.max(np.abs(now - snap)))
+                state_dev = sd if np.isnan(state_dev) else max(state_dev, sd)
+            if v is not None:
+                v.show(d)
+            if realtime or v is not None:
+                delay = wall0 + done * CONTROL_DT - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+    finally:
+        if v is not None:
+            v.close()
+    return ReplayReport(
+        path=path,
+        ticks=done,
+        recorded_ticks=len(ticks),
+        max_deviation_rad=max_dev,
+        worst_joint=ARM_JOINTS[worst_j],
+        worst_tick=worst_t,
+        initial_state_deviation=init_dev,
+        max_state_deviation=state_dev,
+        model_hash_ok=hash_ok,
+        stopped_at_gap=gap,
+    )

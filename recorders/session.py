@@ -1,0 +1,511 @@
+"""A recorded teleoperation session: the teleop loop, one MCAP file per episode, a manifest.
+
+Per episode: reset with the episode's seed, open ``episode_NNNNNN.mcap.part`` (metadata, the
+compiled model, the scene, the initial MuJoCo state), then every control tick goes to the
+recorder's queue; episode controls (A save, B discard, X/Y marks) come from the input through
+the loop; at the end the file is finished, renamed and entered in ``manifest.json``.
+
+SIGINT/SIGTERM end the current episode cleanly (outcome ``interrupted``) and stop the session; a
+second Ctrl-C aborts at once (the ``.part`` is recovered at the next start).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import platform
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from recorders.inputs import INPUTS, TERMINAL_KEYS, KeyButtons, TerminalKeys, make_input
+from recorders.manifest import EpisodeEntry, Manifest, sha256_file, utc_now
+from recorders.recorder import STATE_SPEC, Recorder, RecorderConfig, RecorderError
+from recorders.recovery import recover_folder
+from recorders.status import StatusLine, human_bytes
+from recorders.storage import (
+    FolderLock,
+    OutputDirError,
+    episode_name,
+    free_bytes,
+    prepare_output_dir,
+)
+from recorders.viewer import ViewerMirror, display_available
+from teleop_data.contract import validate_task
+from teleop_data.schemas import RECORDING_FORMAT, SCHEMA_PACKAGE, TOPIC_SCHEMAS
+
+SAFETY_LOGGER = "teleop_data.safety"
+
+
+class SessionError(RuntimeError):
+    """The session cannot start or continue; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """What ``record-session`` runs. ``force_n`` N (palm force magnitude), ``min_free_mb`` MiB
+    the output folder needs before starting, ``status_interval_s`` s between plain status lines
+    (0: every tick), ``state_every_s`` s of sim time between MujocoState snapshots."""
+
+    task: str = "pick_place"
+    episodes: int = 1
+    out: Path = Path("recordings")
+    controller: str = "ik"
+    input: str = "scripted"
+    force_n: float = 0.0
+    seed: int = 0
+    realtime: bool = False
+    viewer: bool = False
+    min_free_mb: float = 200.0
+    status_interval_s: float = 2.0
+    state_every_s: float = 1.0
+    recover: bool = True
+    verbose: bool = False
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+
+    def __post_init__(self) -> None:
+        validate_task(self.task)
+        if (
+            isinstance(self.episodes, bool)
+            or not isinstance(self.episodes, int)
+            or self.episodes < 1
+        ):
+            raise ValueError(
+                f"SessionConfig.episodes must be an integer ≥ 1, got {self.episodes!r}"
+            )
+        if self.input not in INPUTS:
+            raise ValueError(
+                f"SessionConfig.input: unknown input {self.input!r}; valid: {', '.join(INPUTS)}"
+            )
+        if not (math.isfinite(self.force_n) and self.force_n >= 0):
+            raise ValueError(
+                f"SessionConfig.force_n must be a finite force ≥ 0 N, got {self.force_n!r}"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"SessionConfig.seed must be an integer ≥ 0, got {self.seed!r}")
+        for name in ("min_free_mb", "status_interval_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"SessionConfig.{name} must be finite and ≥ 0, got {v!r}")
+        if not (math.isfinite(self.state_every_s) and self.state_every_s > 0):
+            raise ValueError(
+                f"SessionConfig.state_every_s must be > 0 s, got {self.state_every_s!r}"
+            )
+        object.__setattr__(self, "out", Path(self.out))
+
+
+class RecordingController:
+    """Wraps a controller to keep its raw command (before the safety layer) for the recording."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self, q: np.ndarray) -> None:
+        self.inner.reset(q)
+        self.last = None
+
+    def act(self, obs, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q, tau = self.inner.act(obs, active)
+        self.last = (np.array(q, dtype=float), np.array(tau, dtype=float))
+        return q, tau
+
+    def sync(self, q_command: np.ndarray) -> None:
+        self.inner.sync(q_command)
+
+
+@dataclass
+class SessionResult:
+    """What a session did: the episodes it wrote, the ones recovered first, why it stopped."""
+
+    episodes: list[EpisodeEntry] = field(default_factory=list)
+    recovered: list[str] = field(default_factory=list)
+    stopped_by: str | None = None  # "SIGINT", "SIGTERM", "low disk space", None: ran to the end
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in (
+        "g1-teleop",
+        "mujoco",
+        "mink",
+        "mcap",
+        "protobuf",
+        "foxglove-schemas-protobuf",
+        "numpy",
+    ):
+        try:
+            out[dist] = importlib_metadata.version(dist)
+        except importlib_metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _json(obj) -> str:
+    return json.dumps(obj, sort_keys=True, default=str)
+
+
+def session_metadata() -> dict[str, str]:
+    """The ``session`` metadata record: format, versions, rates, joints, conventions."""
+    from teleop_data.robot import ARM_JOINTS, CONTROL_DT, PHYSICS_DT
+
+    return {
+        "recording_format": RECORDING_FORMAT,
+        "schema_package": SCHEMA_PACKAGE,
+        "created_at": utc_now(),
+        "recorder": "record-session",
+        "platform": platform.platform(),
+        "versions": _json(package_versions()),
+        "rates": _json(
+            {
+                "control_hz": round(1.0 / CONTROL_DT),
+                "physics_hz": round(1.0 / PHYSICS_DT),
+                "control_dt": CONTROL_DT,
+                "physics_dt": PHYSICS_DT,
+                "substeps": round(CONTROL_DT / PHYSICS_DT),
+            }
+        ),
+        "joint_names": _json(list(ARM_JOINTS)),
+        "conventions": _json(
+            {
+                "units": "m, rad, N, N·m, s",
+                "quaternion_in_vectors": "wxyz (MuJoCo)",
+                "quaternion_in_messages": "named fields x, y, z, w",
+                "frames": "world = MuJoCo world (z up); torso_link = robot torso (x forward, "
+                "y left, z up); vr_origin = device reference space turned z-up",
+                "joint_order": "teleop_data.robot.ARM_JOINTS (left arm, then right arm)",
+                "arm_order": "[left, right]",
+                "log_time": "epoch ns from a monotonic clock anchored at session start",
+                "publish_time": "source time: sim time for ticks, device time for controller "
+                "frames",
+            }
+        ),
+        "topics": _json(TOPIC_SCHEMAS),
+    }
+
+
+class RecordSession:
+    """Runs a :class:`SessionConfig`. Output lines go to ``stream`` (stderr by default)."""
+
+    def __init__(self, config: SessionConfig, stream: TextIO | None = None) -> None:
+        self.config = config
+        self.status = StatusLine(stream, interval_s=config.status_interval_s)
+        self._stop: str | None = None
+        self._old_handlers: dict[int, object] = {}
+
+    # ------------------------------------------------------------------ entry point
+    def run(self) -> SessionResult:
+        """Check the folder, recover leftovers, record the episodes. Raises OutputDirError,
+        SessionError, RecorderError (and ValueError/NotImplementedError for bad choices)."""
+        cfg = self.config
+        out = prepare_output_dir(cfg.out, int(cfg.min_free_mb * 2**20))
+        if cfg.viewer and not display_available():
+            raise SessionError(
+                "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset); run without "
+                "--viewer, or under a desktop session or X forwarding"
+            )
+        binding = make_input(cfg.input, cfg.task)  # webxr: NotImplementedError, before any work
+        result = SessionResult()
+        recorder = Recorder(cfg.recorder)
+        recorder.start()  # the writer process starts (~1 s) while the controller and scene build
+        try:
+            from teleop_data.controllers import make_controller
+
+            # Unknown or unloadable controllers fail here, before anything is written.
+            try:
+                controller = RecordingController(make_controller(cfg.controller))
+            except (ValueError, NotImplementedError, FileNotFoundError) as e:
+                raise SessionError(str(e)) from e
+            with FolderLock(out):
+                manifest = Manifest.load(out)
+                for note in manifest.notes:
+                    self.status.message(f"manifest: {note}")
+                if cfg.recover:
+                    for r in recover_folder(out, manifest):
+                        self.status.message(r.describe())
+                        result.recovered.append(r.output.name)
+                self._install_signals()
+                self._record(out, manifest, binding, controller, recorder, result)
+        finally:
+            self._restore_signals()
+            recorder.close()
+            self.status.close()
+        result.stopped_by = self._stop
+        return result
+
+    # ------------------------------------------------------------------ signals
+    def _install_signals(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+
+        def handler(signum, frame) -> None:
+            if self._stop is None:
+                self._stop = signal.Signals(signum).name
+            else:  # asked twice: stop now; the .part is recovered at the next start
+                raise KeyboardInterrupt
+
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self._old_handlers[s] = signal.signal(s, handler)
+
+    def _restore_signals(self) -> None:
+        for s, h in self._old_handlers.items():
+            signal.signal(s, h)
+        self._old_handlers.clear()
+
+    # ------------------------------------------------------------------ the session
+    def _record(
+        self,
+        out: Path,
+        manifest: Manifest,
+        binding,
+        controller: RecordingController,
+        recorder: Recorder,
+        result: SessionResult,
+    ) -> None:
+        from teleop_data.forces import ForceConfig
+        from teleop_data.loop import TeleopLoop
+        from teleop_data.robot import PDGains
+        from teleop_data.safety import SafetyConfig
+        from teleop_data.sim import TeleopSim
+        from teleop_data.vr_input import ClutchConfig
+
+        cfg = self.config
+        force = ForceConfig(magnitude_n=float(cfg.force_n))
+        gains = PDGains()
+        safety, clutch = SafetyConfig(), ClutchConfig()
+        source = binding.source
+        keys: KeyButtons | None = None
+        if binding.human:
+            keys = KeyButtons(source)
+            source = keys
+        sim = TeleopSim(cfg.task, gains=gains, force=force)
+        loop = TeleopLoop(sim, controller, source, safety=safety, clutch=clutch)
+        common = {
+            "task": cfg.task,
+            "controller": cfg.controller,
+            "input": binding.name,
+            "input_config": _json(binding.config),
+            "force": _json(dataclasses.asdict(force)),
+            "gains": _json(dataclasses.asdict(gains)),
+            "safety": _json(dataclasses.asdict(safety)),
+            "clutch": _json(dataclasses.asdict(clutch)),
+            "visual": "False",  # the viewer shows a mirror; the physics model is recorded
+            "realtime": str(bool(cfg.realtime or binding.human)),
+            "max_duration_s": repr(sim.task.max_duration_s),
+            "success_hold_ticks": str(sim.task.success_hold_ticks),
+            "state_spec": str(STATE_SPEC),
+        }
+        session_meta = session_metadata()
+        viewer = self._open_viewer(sim) if cfg.viewer else None
+        level = logging.getLogger(SAFETY_LOGGER).level
+        if not cfg.verbose:  # the safety layer warns on every hold: the recording keeps them
+            logging.getLogger(SAFETY_LOGGER).setLevel(logging.ERROR)
+        term = TerminalKeys(
+            lambda ch: keys.press(TERMINAL_KEYS[ch]) if ch in TERMINAL_KEYS else None
+        )
+        try:
+            if keys is not None:
+                term.__enter__()
+                self.status.message("keys: s save, d discard, y mark success, n mark fail")
+            for k in range(cfg.episodes):
+                if self._stop is not None:
+                    break
+                index = manifest.next_index()
+                entry = self._episode(
+                    k,
+                    index,
+                    out,
+                    loop,
+                    sim,
+                    controller,
+                    recorder,
+                    session_meta,
+                    common,
+                    realtime=cfg.realtime or binding.human,
+                    viewer=viewer,
+                    term=term,
+                )
+                manifest.upsert(entry)
+                manifest.save()
+                result.episodes.append(entry)
+                self.status.message(
+                    f"episode {k + 1}/{cfg.episodes} → {entry.file}: {entry.outcome}"
+                    + (f", marked {entry.marked}" if entry.marked else "")
+                    + f", success {entry.success}, {entry.duration_s:.2f} s, "
+                    f"{entry.ticks} ticks, {entry.messages} messages, "
+                    f"{human_bytes(entry.bytes)}, {entry.drops} dropped, {entry.wall_s:.2f} s wall"
+                )
+        finally:
+            term.__exit__(None, None, None)
+            logging.getLogger(SAFETY_LOGGER).setLevel(level)
+            if viewer is not None:
+                viewer.close()
+
+    def _open_viewer(self, sim) -> ViewerMirror:
+        try:
+            return ViewerMirror(self.config.task, sim.model).open()
+        except Exception as e:
+            raise SessionError(
+                f"--viewer: cannot open MuJoCo's viewer ({e}); run without it"
+            ) from e
+
+    def _episode(
+        self,
+        k: int,
+        index: int,
+        out: Path,
+        loop,
+        sim,
+        controller: RecordingController,
+        recorder: Recorder,
+        session_meta: dict[str, str],
+        common: dict[str, str],
+        *,
+        realtime: bool,
+        viewer,
+        term: TerminalKeys,
+    ) -> EpisodeEntry:
+        from teleop_data.robot import CONTROL_DT, model_hash
+
+        cfg = self.config
+        seed = cfg.seed + k
+        started_at = utc_now()
+        layout = loop.reset(seed)
+        mhash = model_hash(sim.model)  # after the reset: tasks may change the model per episode
+        part = out / (episode_name(index) + ".part")
+        episode_meta = {
+            "index": str(index),
+            "seed": str(seed),
+            "model_hash": mhash,
+            "layout": _json(layout),
+            "started_at": started_at,
+            **common,
+        }
+        recorder.begin_episode(
+            part, index, sim.model, sim.data, cfg.controller, session_meta, episode_meta, sim.t
+        )
+        recorder.event("start", sim.t, detail=f"seed {seed}; input {common['input']}")
+        recorder.log("info", f"episode {index}: {cfg.task}, seed {seed}, {cfg.controller}", sim.t)
+        state_every = max(1, round(cfg.state_every_s / CONTROL_DT))
+        free_floor = int(cfg.min_free_mb * 2**20) // 4
+        wall0 = time.monotonic()
+        ticks = 0
+        success_seen = False
+        held_prev = False
+        stopped: str | None = None
+        next_viewer_sync = 0.0
+        while True:
+            if self._stop is not None:
+                stopped = self._stop
+                break
+            rec = loop.tick()
+            # Paced to the wall clock a full queue drops (counted); unpaced the loop waits.
+            recorder.tick(rec, controller.last, wait=not realtime)
+            ticks += 1
+            for e in rec.events:
+                recorder.event(e, rec.t, source="operator", tick=ticks - 1)
+            if rec.success and not success_seen:
+                success_seen = True
+                recorder.event("success_detected", rec.t, source="detector", tick=ticks - 1)
+            held = bool(rec.held[0] or rec.held[1])
+            if held != held_prev:
+                text = ("hold: " + "; ".join(rec.reasons)) if held else "hold released"
+                recorder.log("warning" if held else "info", text, rec.t)
+                held_prev = held
+            if ticks % state_every == 0:
+                recorder.state(sim.t)
+            if ticks % 50 == 0:
+                recorder.check()
+                if free_bytes(out) < free_floor:
+                    stopped = self._stop = "low disk space"
+                    self.status.message(
+                        f"stopping: less than {free_floor / 2**20:.0f} MiB free in {out}"
+                    )
+                    break
+            now = time.monotonic()
+            if self.status.due():
+                h = recorder.health()
+                self.status.update(
+                    f"episode {k + 1}/{cfg.episodes} #{index:06d}  t={sim.t:6.2f} s  "
+                    f"ticks {ticks}  {sim.t / max(now - wall0, 1e-9):5.1f}× real time  "
+                    f"queue {h['depth']}/{h['capacity']}  drops {h['episode_dropped']}  "
+                    f"written {human_bytes(h['bytes'])}"
+                )
+            term.poll()
+            if viewer is not None and now >= next_viewer_sync:
+                viewer.show(sim.data)
+                next_viewer_sync = now + 1 / 60
+            if realtime:
+                delay = wall0 + sim.t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if loop.done:
+                break
+        st = loop.status
+        if stopped is not None:
+            outcome = "interrupted"
+            recorder.event("interrupted", sim.t, detail=stopped)
+        elif st.outcome is not None:
+            outcome = st.outcome
+        else:
+            outcome = "timeout"
+            recorder.event("timeout", sim.t, detail=f"max_duration_s {sim.task.max_duration_s}")
+        recorder.event("end", sim.t, detail=outcome)
+        wall = time.monotonic() - wall0
+        h = recorder.health()
+        summary = {
+            "outcome": outcome,
+            "marked": str(st.marked),
+            "success": str(bool(st.success)),
+            "ticks": str(ticks),
+            "duration_s": f"{sim.t:.6f}",
+            "dropped_ticks": str(h["episode_dropped"]),
+            "dropped_session": str(h["dropped"]),
+            "events": _json([[t, e] for t, e in st.events]),
+            "wall_s": f"{wall:.3f}",
+            "recovered": "False",
+            "stopped_by": stopped or "",
+        }
+        res = recorder.end_episode(summary)
+        path = Path(res["path"])
+        return EpisodeEntry(
+            file=path.name,
+            index=index,
+            task=cfg.task,
+            seed=seed,
+            controller=cfg.controller,
+            input=common["input"],
+            force_n=float(cfg.force_n),
+            outcome=outcome,
+            marked=st.marked,
+            success=bool(st.success),
+            duration_s=round(float(sim.t), 6),
+            ticks=ticks,
+            messages=int(res["messages"]),
+            drops=h["episode_dropped"],
+            recovered=False,
+            bytes=int(res["bytes"]),
+            sha256=sha256_file(path),
+            model_hash=mhash,
+            started_at=started_at,
+            wall_s=round(wall, 3),
+        )
+
+
+__all__ = [
+    "OutputDirError",
+    "RecordSession",
+    "RecorderError",
+    "SessionConfig",
+    "SessionError",
+    "SessionResult",
+]

@@ -1,0 +1,372 @@
+"""The MCAP writer process: the only owner of ``mcap.writer.Writer`` (DESIGN §8).
+
+It takes items from the shared ring (:mod:`recorders.ring`), serialises them to protobuf (so the
+control loop never does), and writes one ``episode_NNNNNN.mcap.part`` per episode:
+
+- ``flush()`` at least every ``flush_interval_s`` of wall time *and* of sim time (whichever
+  comes first: a session faster than real time flushes by sim time), so a ``kill -9`` loses at
+  most about that much; chunks are also capped at ``chunk_size`` bytes;
+- ``fsync`` after the episode's opening records and at every episode event;
+- on the episode's end: summary metadata, ``finish()``, fsync, rename ``.part`` → ``.mcap``,
+  fsync of the folder; the result goes back to the session on a queue;
+- if the session process dies (the writer is re-parented), it writes what it already received,
+  flushes, fsyncs and exits, leaving the ``.part`` for recovery.
+
+This module must not import MuJoCo: the process starts with ``spawn`` and should start fast.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from recorders.encode import (
+    EpisodeSpec,
+    TickEncoder,
+    episode_event,
+    log_line,
+    mujoco_state,
+    ns,
+    scene_update,
+)
+from recorders.packing import (
+    KIND_BEGIN,
+    KIND_END,
+    KIND_EVENT,
+    KIND_LOG,
+    KIND_STATE,
+    KIND_STOP,
+    KIND_TICK,
+    unpack,
+)
+from recorders.ring import (
+    ST_BYTES,
+    ST_DROPPED,
+    ST_EPISODE_OPEN,
+    ST_FLUSHES,
+    ST_MAX_DEPTH,
+    ST_MESSAGES,
+    ST_WRITER_ALIVE_NS,
+    ST_WRITER_ERROR,
+    ShmRing,
+)
+from recorders.storage import fsync_dir
+from teleop_data.schemas import (
+    ATTACHMENT_MODEL,
+    MEDIA_TYPE_MJB,
+    MESSAGE_CLASSES,
+    MESSAGE_ENCODING,
+    METADATA_EPISODE,
+    METADATA_SESSION,
+    METADATA_SUMMARY,
+    TOPIC_EPISODE,
+    TOPIC_HEALTH,
+    TOPIC_LOG,
+    TOPIC_MUJOCO_STATE,
+    TOPIC_SCENE,
+    TOPIC_SCHEMAS,
+    file_descriptor_set,
+    v1,
+)
+
+LIBRARY = "g1-teleop recorders"
+
+
+@dataclass(frozen=True)
+class WriterOptions:
+    """Writer process settings. ``flush_interval_s`` s (> 0), ``chunk_size`` bytes (≥ 1 KiB),
+    ``compression`` "zstd" or "none", ``anchor_ns``: epoch ns minus monotonic ns of the
+    session (so both processes stamp on one clock)."""
+
+    anchor_ns: int
+    flush_interval_s: float = 1.0
+    chunk_size: int = 256 * 1024
+    compression: str = "zstd"
+    poll_s: float = 0.02
+    cpus: tuple[int, ...] | None = None  # CPUs the writer may run on (None: the OS decides)
+
+    def __post_init__(self) -> None:
+        if not self.flush_interval_s > 0:
+            raise ValueError(
+                f"WriterOptions.flush_interval_s must be > 0 s, got {self.flush_interval_s}"
+            )
+        if self.chunk_size < 1024:
+            raise ValueError(f"WriterOptions.chunk_size must be ≥ 1024 B, got {self.chunk_size}")
+        if self.compression not in ("zstd", "none"):
+            raise ValueError(
+                f"WriterOptions.compression must be 'zstd' or 'none', got {self.compression!r}"
+            )
+        if not self.poll_s > 0:
+            raise ValueError(f"WriterOptions.poll_s must be > 0 s, got {self.poll_s}")
+
+
+class EpisodeFile:
+    """One episode's ``.part`` file and its MCAP writer."""
+
+    def __init__(self, begin: dict, options: WriterOptions, log_time: int) -> None:
+        self.part = Path(begin["path"])
+        if not self.part.name.endswith(".mcap.part"):
+            raise ValueError(f"episode files are written as *.mcap.part, got {self.part}")
+        self.final = self.part.with_name(self.part.name.removesuffix(".part"))
+        self.options = options
+        self.spec = EpisodeSpec(**begin["spec"])
+        self.encoder = TickEncoder(self.spec)
+        self.episode = self.spec.episode
+        self.file = open(self.part, "xb")  # never overwrite an existing episode
+        comp = CompressionType.ZSTD if options.compression == "zstd" else CompressionType.NONE
+        self.writer = Writer(self.file, chunk_size=options.chunk_size, compression=comp)
+        self.writer.start(profile="", library=LIBRARY)
+        self.messages = 0
+        self.flushes = 0
+        self.last_log_time = log_time
+        self.last_sim_time = 0.0
+        self._seq: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        schema_ids: dict[str, int] = {}
+        for topic, schema in TOPIC_SCHEMAS.items():
+            if schema not in schema_ids:
+                schema_ids[schema] = self.writer.register_schema(
+                    name=schema,
+                    encoding=MESSAGE_ENCODING,
+                    data=file_descriptor_set(MESSAGE_CLASSES[schema]),
+                )
+            self._channels[topic] = self.writer.register_channel(
+                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_ids[schema]
+            )
+        self.writer.add_metadata(METADATA_SESSION, begin["session"])
+        self.writer.add_metadata(METADATA_EPISODE, begin["episode"])
+        if begin.get("model_mjb"):
+            self.writer.add_attachment(
+                create_time=log_time,
+                log_time=log_time,
+                name=ATTACHMENT_MODEL,
+                media_type=MEDIA_TYPE_MJB,
+                data=begin["model_mjb"],
+            )
+        self.write(TOPIC_SCENE, log_time, 0, scene_update(begin.get("geoms", ())))
+        self._last_flush_wall = time.monotonic()
+        self._last_flush_sim = 0.0
+        self.flush(sync=True)
+
+    # ------------------------------------------------------------------ writing
+    def write(self, topic: str, log_time: int, publish_time: int, msg) -> None:
+        seq = self._seq.get(topic, 0) + 1
+        self._seq[topic] = seq
+        self.writer.add_message(
+            channel_id=self._channels[topic],
+            log_time=log_time,
+            data=msg if isinstance(msg, bytes) else msg.SerializeToString(),
+            publish_time=publish_time,
+            sequence=seq,
+        )
+        self.messages += 1
+        self.last_log_time = log_time
+
+    def tick(self, payload: bytes, log_time: int) -> float:
+        """Write one packed tick; returns its sim time (s)."""
+        packed = unpack(self.encoder.layout, payload)
+        for topic, pub, msg in self.encoder.encode(packed):
+            self.write(topic, log_time, pub, msg)
+        self.last_sim_time = float(packed.t)
+        return self.last_sim_time
+
+    def state(self, payload: bytes, log_time: int) -> None:
+        msg = mujoco_state(np.frombuffer(payload, np.float64))
+        self.write(TOPIC_MUJOCO_STATE, log_time, ns(msg.sim_time), msg)
+
+    def event(self, ev: dict, log_time: int) -> None:
+        msg = episode_event(
+            ev["kind"], ev["t"], ev["tick"], self.episode, ev.get("detail", ""), ev["source"]
+        )
+        self.write(TOPIC_EPISODE, log_time, ns(ev["t"]), msg)
+        self.flush(sync=True)
+
+    def log(self, item: dict, log_time: int) -> None:
+        msg = log_line(item["level"], item["text"], item["t"])
+        self.write(TOPIC_LOG, log_time, ns(item["t"]), msg)
+
+    def health(self, ring: ShmRing, log_time: int) -> None:
+        st = ring.stats
+        lag = (self.options.anchor_ns + time.monotonic_ns() - log_time) / 1e9
+        msg = v1.RecorderHealth(
+            sim_time=self.last_sim_time,
+            queue_depth=max(0, ring.depth),
+            queue_capacity=ring.n_slots,
+            max_queue_depth=int(st[ST_MAX_DEPTH]),
+            dropped=int(st[ST_DROPPED]),
+            enqueued=ring.last_seq,
+            messages_written=self.messages,
+            bytes_written=self.file.tell(),
+            flushes=self.flushes,
+            writer_lag_s=max(0.0, lag),
+        )
+        self.write(TOPIC_HEALTH, log_time, ns(self.last_sim_time), msg)
+
+    # ------------------------------------------------------------------ durability
+    def due(self) -> bool:
+        return (
+            time.monotonic() - self._last_flush_wall >= self.options.flush_interval_s
+            or self.last_sim_time - self._last_flush_sim >= self.options.flush_interval_s
+        )
+
+    def flush(self, sync: bool = False) -> None:
+        """Close the open chunk and hand everything to the OS; ``sync`` also fsyncs."""
+        self.writer.flush()
+        if sync:
+            os.fsync(self.file.fileno())
+        self.flushes += 1
+        self._last_flush_wall = time.monotonic()
+        self._last_flush_sim = self.last_sim_time
+
+    def finish(self, summary: dict) -> dict:
+        """Summary metadata, MCAP summary section, fsync, rename to ``.mcap``; the result."""
+        self.writer.add_metadata(METADATA_SUMMARY, summary)
+        self.writer.finish()
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        size = self.file.tell()
+        self.file.close()
+        os.replace(self.part, self.final)
+        fsync_dir(self.final.parent)
+        return {"ok": True, "path": str(self.final), "messages": self.messages, "bytes": size}
+
+    def abandon(self) -> None:
+        """The session died: keep what was received, durable, as an unfinished ``.part``."""
+        try:
+            self.writer.flush()
+            self.file.flush()
+            os.fsync(self.file.fileno())
+        finally:
+            self.file.close()
+
+
+def writer_main(ring: ShmRing, results, options: WriterOptions, parent_pid: int) -> None:
+    """Entry point of the writer process (see the module doc)."""
+    # Ctrl-C (and a group-wide SIGTERM) reach this process too: the session decides how to
+    # stop and says so; were it gone, this process notices and exits by itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _yield_to_control_loop()
+    if options.cpus and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, set(options.cpus))
+    ring.attach()
+
+    def parent_alive() -> bool:
+        return os.getppid() == parent_pid
+
+    ep: EpisodeFile | None = None
+    failed: str | None = None
+    st = ring.stats
+    try:
+        while True:
+            st[ST_WRITER_ALIVE_NS] = time.monotonic_ns()
+            item = ring.pop(None, parent_alive)
+            if item is None:
+                if not parent_alive():
+                    if ep is not None and failed is None:
+                        ep.abandon()
+                    return
+                if ep is not None and failed is None and ep.due():
+                    ep.health(ring, ep.last_log_time)
+                    ep.flush()
+                    _publish(st, ep)
+                time.sleep(options.poll_s)
+                continue
+            kind = item.kind
+            if kind == KIND_STOP:
+                if ep is not None and failed is None:  # stopped mid-episode: leave it to recovery
+                    ep.abandon()
+                break
+            if failed is not None:
+                if kind == KIND_END:
+                    results.send({"ok": False, "error": failed})
+                    failed = None  # the next episode may try again
+                    ep = None
+                continue
+            try:
+                if kind == KIND_TICK:
+                    if ep is not None:
+                        ep.tick(item.payload, item.log_time)
+                elif kind == KIND_BEGIN:
+                    if ep is not None:  # a begin without an end: keep the old file for recovery
+                        ep.abandon()
+                    ep = EpisodeFile(pickle.loads(item.payload), options, item.log_time)
+                    st[ST_EPISODE_OPEN] = ep.episode + 1
+                elif kind == KIND_STATE:
+                    if ep is not None:
+                        ep.state(item.payload, item.log_time)
+                elif kind == KIND_EVENT:
+                    if ep is not None:
+                        ep.event(pickle.loads(item.payload), item.log_time)
+                elif kind == KIND_LOG:
+                    if ep is not None:
+                        ep.log(pickle.loads(item.payload), item.log_time)
+                elif kind == KIND_END:
+                    summary = pickle.loads(item.payload)
+                    if ep is None:
+                        results.send({"ok": False, "error": "episode end without a begin"})
+                    else:
+                        ep.health(ring, ep.last_log_time)
+                        summary.setdefault("messages", ep.messages)
+                        results.send(ep.finish({k: str(v) for k, v in summary.items()}))
+                        ep = None
+                        st[ST_EPISODE_OPEN] = 0
+                if ep is not None and ep.due():
+                    ep.health(ring, ep.last_log_time)
+                    ep.flush()
+                if ep is not None:
+                    _publish(st, ep)
+            except Exception as e:
+                failed = _describe(e, ep)
+                st[ST_WRITER_ERROR] = 1
+                results.send({"ok": False, "error": failed, "fatal": True})
+                if ep is not None:
+                    try:
+                        ep.abandon()
+                    except Exception:
+                        pass
+                    ep = None
+    finally:
+        ring.close()
+
+
+def _yield_to_control_loop() -> None:
+    """Ask the OS to favour the control loop over this process when they share a core
+    (SCHED_BATCH: no wake-up preemption). Linux only; elsewhere a no-op."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def _publish(st: memoryview, ep: EpisodeFile) -> None:
+    st[ST_MESSAGES] = ep.messages
+    st[ST_BYTES] = ep.file.tell() if not ep.file.closed else 0
+    st[ST_FLUSHES] = ep.flushes
+
+
+def _describe(e: Exception, ep: EpisodeFile | None) -> str:
+    where = f" writing {ep.part}" if ep is not None else ""
+    if isinstance(e, OSError) and e.strerror:
+        hint = (
+            "; free space in the output folder, then run recover-session on it"
+            if e.errno == 28
+            else ""
+        )
+        return f"recording writer failed{where}: {e.strerror}{hint}"
+    return f"recording writer failed{where}: {e!r}\n{traceback.format_exc(limit=4)}"
+
+
+def summary_json(obj) -> str:
+    """JSON text for a metadata value (MCAP metadata values are strings)."""
+    return json.dumps(obj, separators=(",", ":"), sort_keys=True)
