@@ -1,0 +1,500 @@
+"""Recorded sessions → a LeRobot v3 dataset (DESIGN §9).
+
+:func:`convert_sessions` finds the episode files, keeps the saved ones (discarded ones never,
+failed and recovered ones only when asked), resamples each onto the dataset grid
+(:mod:`conversions.frames`) and writes one LeRobot episode per gap-free piece. The dataset is
+built in ``<root>.tmp-<pid>`` next to the target (a copy of it with ``append``), ``finalize()``
+always runs, and only a complete, checked dataset is renamed into place; on any failure the
+temporary root is removed and an existing dataset stays as it was.
+
+Per-episode provenance (LeRobot 0.6.1 has no place for extra per-episode fields) is a sidecar,
+``meta/provenance.jsonl``: one JSON object per dataset episode, keyed by ``episode_index``, with
+the source file, its SHA-256, outcome, marks, recovered flag, seed, task, controller, layout,
+tick range and where the dynamics values came from. ``append`` skips files whose SHA-256 is
+already listed, so converting the same sessions twice adds nothing.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from conversions.errors import ConversionError, RecordingError
+from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
+from conversions.frames import EpisodePieces, ResampleConfig, build_pieces, episode_dynamics
+from conversions.lerobot_io import (
+    VIDEO_BACKEND,
+    episode_buffer,
+    quiet_lerobot,
+    skip_image_embedding,
+)
+from conversions.recording import (
+    EpisodeInfo,
+    find_episode_files,
+    read_bytes,
+    read_episode,
+    read_info,
+)
+
+PROVENANCE_FILE = Path("meta") / "provenance.jsonl"
+INFO_FILE = Path("meta") / "info.json"
+
+
+@dataclass(frozen=True)
+class ConvertConfig:
+    """What :func:`convert_sessions` builds. ``root`` is the dataset folder, ``repo_id`` its
+    LeRobot name (``owner/name``); ``append`` adds to an existing dataset, ``overwrite`` rebuilds
+    it; ``include_failed``/``include_recovered`` admit those episodes; ``skip_bad`` skips
+    unreadable files (with a message) instead of stopping; ``fast_write`` writes each episode
+    with one ``save_episode`` call on a prebuilt buffer and skips LeRobot's image-embedding pass
+    (:mod:`conversions.lerobot_io`; the files are the same, tested)."""
+
+    root: Path
+    repo_id: str = "local/g1_teleop"
+    resample: ResampleConfig = field(default_factory=ResampleConfig)
+    append: bool = False
+    overwrite: bool = False
+    include_failed: bool = False
+    include_recovered: bool = False
+    skip_bad: bool = False
+    fast_write: bool = True
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+        if self.append and self.overwrite:
+            raise ValueError("ConvertConfig: append and overwrite exclude each other; pick one")
+        parts = self.repo_id.split("/")
+        if len(parts) != 2 or not all(parts):
+            raise ValueError(
+                f"ConvertConfig.repo_id must look like 'owner/name', got {self.repo_id!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Skipped:
+    path: Path
+    reason: str
+
+
+@dataclass
+class ConversionReport:
+    """What a conversion did. ``recorded_s`` s of episodes added; ``wall_s`` s it took."""
+
+    root: Path
+    added: list[dict] = field(default_factory=list)
+    skipped: list[Skipped] = field(default_factory=list)
+    messages: list[str] = field(default_factory=list)
+    total_episodes: int = 0
+    total_frames: int = 0
+    recorded_s: float = 0.0
+    wall_s: float = 0.0
+    changed: bool = False
+
+    def summary(self) -> str:
+        n_frames = sum(r["frames"] for r in self.added)
+        head = (
+            f"{len(self.added)} episode(s), {n_frames} frames ({self.recorded_s:.1f} s) added"
+            if self.changed
+            else "nothing added"
+        )
+        return (
+            f"{head}; {self.root}: {self.total_episodes} episode(s), {self.total_frames} frames"
+            + (f"; {len(self.skipped)} file(s) skipped" if self.skipped else "")
+        )
+
+
+# ----------------------------------------------------------------------------- helpers
+def load_provenance(root: Path) -> list[dict]:
+    """The provenance records of the dataset at ``root`` (empty when it has none)."""
+    p = Path(root) / PROVENANCE_FILE
+    if not p.exists():
+        return []
+    out = []
+    for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
+        if line.strip():
+            try:
+                out.append(json.loads(line))
+            except ValueError as e:
+                raise ConversionError(f"{p}:{n}: not JSON ({e}); the sidecar is damaged") from e
+    return out
+
+
+def write_provenance(root: Path, records: Sequence[dict]) -> None:
+    p = Path(root) / PROVENANCE_FILE
+    p.parent.mkdir(parents=True, exist_ok=True)
+    text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
+    p.write_text(text, encoding="utf-8")
+
+
+def _read_info_json(root: Path) -> dict:
+    p = Path(root) / INFO_FILE
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ConversionError(f"{root} is not a readable LeRobot dataset ({p}: {e})") from e
+
+
+def _check_compatible(root: Path, info: dict, fps: int) -> None:
+    """An existing dataset must have our features and fps to be appended to."""
+    if int(info.get("fps", -1)) != fps:
+        raise ConversionError(
+            f"the dataset at {root} is at {info.get('fps')} fps; convert with --fps "
+            f"{info.get('fps')} to append to it, or choose another --root"
+        )
+    want = dataset_features()
+    have = info.get("features", {})
+    for k, ft in want.items():
+        got = have.get(k)
+        if (
+            got is None
+            or list(got.get("shape", [])) != list(ft["shape"])
+            or got.get("dtype") != ft["dtype"]
+        ):
+            raise ConversionError(
+                f"the dataset at {root} has no float32 {k} of shape {ft['shape']}: it was not "
+                "made by convert-sessions from this contract; choose another --root"
+            )
+
+
+def _selection_reason(info: EpisodeInfo, config: ConvertConfig) -> str | None:
+    """Why ``info``'s episode is left out (None: it is converted)."""
+    if info.discarded:
+        return "discarded by the operator"
+    reasons = []
+    if info.failed and not config.include_failed:
+        why = f"marked {info.marked}" if info.marked == "fail" else f"outcome {info.outcome}"
+        reasons.append(f"failed ({why}): pass --include-failed to convert it")
+    if info.recovered and not config.include_recovered:
+        reasons.append("recovered after a crash: pass --include-recovered to convert it")
+    return "; ".join(reasons) or None
+
+
+def provenance_record(
+    info: EpisodeInfo,
+    source: Path,
+    pieces: EpisodePieces,
+    k: int,
+    episode_index: int,
+    fps: int,
+    dynamics_source: str,
+) -> dict:
+    piece = pieces.pieces[k]
+    return {
+        "episode_index": episode_index,
+        "source_file": info.path.name,
+        "source_path": str(source),
+        "sha256": info.sha256,
+        "bytes": info.size_bytes,
+        "recording_format": info.session.get("recording_format", ""),
+        "outcome": info.outcome,
+        "marked": info.marked,
+        "success": info.success,
+        "failed": info.failed,
+        "recovered": info.recovered,
+        "task": info.task,
+        "task_prompt": task_prompt(info.task),
+        "seed": info.seed,
+        "controller": info.controller,
+        "input": info.episode.get("input", ""),
+        "force_n": info.force_n,
+        "model_hash": info.episode.get("model_hash", ""),
+        "started_at": info.episode.get("started_at", ""),
+        "layout": info.layout,
+        "piece": piece.index,
+        "pieces": len(pieces.pieces),
+        "ticks": [piece.first_tick, piece.end_tick],
+        "frames": piece.n_frames,
+        "fps": fps,
+        "duration_s": round(piece.n_frames / fps, 9),
+        "filled_frames": piece.filled,
+        "recorder_dropped_ticks": int(info.summary.get("dropped_ticks", 0) or 0),
+        "dynamics_source": dynamics_source,
+    }
+
+
+class _Lock:
+    """An exclusive lock beside the dataset root, so two conversions cannot swap it at once."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.path = root.parent / f".{root.name}.convert.lock"
+        self.fd: int | None = None
+
+    def __enter__(self) -> _Lock:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ConversionError(
+                f"another convert-sessions is writing {self.root}; wait for it to finish"
+            ) from None
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fd is not None:
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def cleanup_stale(root: Path, say: Callable[[str], None]) -> None:
+    """Remove what conversions killed before the end left beside ``root`` (their process is
+    gone): temporary roots, and replaced datasets; a dataset whose swap was cut between its
+    two renames (``root`` missing, ``root.old-<pid>`` present) is put back first."""
+    leftovers = sorted(root.parent.glob(f"{root.name}.old-*")) + sorted(
+        root.parent.glob(f"{root.name}.tmp-*")
+    )
+    for p in leftovers:
+        pid = p.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or int(pid) == os.getpid() or _pid_alive(int(pid)):
+            continue
+        if ".old-" in p.name and not root.exists():
+            os.rename(p, root)
+            say(f"restored {root} from {p.name}, left by a conversion cut off mid-swap")
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+            say(f"removed {p.name}, left by an interrupted conversion")
+
+
+def _swap_into_place(tmp: Path, root: Path) -> None:
+    """Rename ``tmp`` to ``root``, replacing an existing ``root`` (kept until the rename)."""
+    if root.exists():
+        old = root.with_name(f"{root.name}.old-{os.getpid()}")
+        os.rename(root, old)
+        try:
+            os.rename(tmp, root)
+        except BaseException:
+            os.rename(old, root)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.rename(tmp, root)
+
+
+# ----------------------------------------------------------------------------- entry point
+def convert_sessions(
+    inputs: Iterable[Path | str],
+    config: ConvertConfig,
+    log: Callable[[str], None] | None = None,
+) -> ConversionReport:
+    """Convert the episode files under ``inputs`` into the dataset ``config.root``. Raises
+    ConversionError (RecordingError for a bad file) with a message that says what to do."""
+    t_start = time.perf_counter()
+    say = log or (lambda _msg: None)
+    inputs = [Path(p) for p in inputs]
+    root = config.root.expanduser().absolute()
+    report = ConversionReport(root=root)
+
+    files, parts = find_episode_files(inputs)
+    where = ", ".join(map(str, inputs))
+    if parts:
+        msg = (
+            f"{len(parts)} unfinished .mcap.part file(s) left out (run recover-session on their "
+            f"folder first): {', '.join(p.name for p in parts[:5])}"
+            + (" …" if len(parts) > 5 else "")
+        )
+        report.messages.append(msg)
+        say(msg)
+    if not files:
+        raise ConversionError(
+            f"no episode files (*.mcap) in {where}; record some with `record-session --out DIR`"
+        )
+    with _Lock(root):
+        return _convert_locked(files, where, root, config, report, say, t_start)
+
+
+def _convert_locked(
+    files: list[Path],
+    where: str,
+    root: Path,
+    config: ConvertConfig,
+    report: ConversionReport,
+    say: Callable[[str], None],
+    t_start: float,
+) -> ConversionReport:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    fps = config.resample.fps
+    cleanup_stale(root, say)
+    exists = root.exists()
+    is_dataset = (root / INFO_FILE).is_file()
+    if exists and not (config.append or config.overwrite):
+        raise ConversionError(
+            f"{root} already exists; pass --append to add new sessions to it, or --overwrite "
+            "to rebuild it"
+        )
+    if exists and not is_dataset and any(root.iterdir()):
+        raise ConversionError(
+            f"{root} exists and is not a LeRobot dataset (no {INFO_FILE}); choose another "
+            "--root (it is left untouched)"
+        )
+    appending = config.append and is_dataset
+    existing: list[dict] = []
+    if appending:
+        _check_compatible(root, _read_info_json(root), fps)
+        existing = load_provenance(root)
+    known = {r["sha256"]: r["source_path"] for r in existing}
+    seen: dict[str, Path] = {}
+
+    features = dataset_features()
+    tmp = root.with_name(f"{root.name}.tmp-{os.getpid()}")
+    ds = None
+    added: list[dict] = []
+    next_index = len(existing)
+    if appending and next_index != int(_read_info_json(root).get("total_episodes", 0)):
+        raise ConversionError(
+            f"{root / PROVENANCE_FILE} lists {next_index} episodes but the dataset has "
+            f"{_read_info_json(root).get('total_episodes')}: it was edited by another tool; "
+            "rebuild it with --overwrite"
+        )
+    with quiet_lerobot(), skip_image_embedding(features, config.fast_write):
+        try:
+            bar = tqdm(
+                files, desc="converting", unit="episode", disable=not config.progress, leave=False
+            )
+            for path in bar:
+                try:
+                    data = read_bytes(path)
+                    info = read_info(path, data)
+                    if info.sha256 in known:
+                        report.skipped.append(
+                            Skipped(path, f"already in the dataset (as {known[info.sha256]})")
+                        )
+                        continue
+                    if info.sha256 in seen:
+                        report.skipped.append(Skipped(path, f"same content as {seen[info.sha256]}"))
+                        continue
+                    seen[info.sha256] = path
+                    reason = _selection_reason(info, config)
+                    if reason is not None:
+                        report.skipped.append(Skipped(path, reason))
+                        continue
+                    if not info.task:
+                        raise RecordingError(
+                            path, "its episode metadata names no task: not a record-session file?"
+                        )
+                    prompt = task_prompt(info.task)
+                    rec = read_episode(path, controller=False, logs=False, data=data, info=info)
+                    dyn, dyn_source = episode_dynamics(rec)
+                    pieces = build_pieces(rec, config.resample, dyn)
+                except (RecordingError, ValueError) as e:
+                    err = e if isinstance(e, RecordingError) else RecordingError(path, str(e))
+                    if not config.skip_bad:
+                        raise err from e
+                    report.skipped.append(Skipped(path, f"unreadable: {err.problem}"))
+                    say(f"skipped {err}")
+                    continue
+                for m in pieces.messages:
+                    report.messages.append(m)
+                    say(m)
+                if not pieces.pieces:
+                    report.skipped.append(Skipped(path, "no piece long enough after the gaps"))
+                    continue
+                if ds is None:
+                    if tmp.exists():
+                        shutil.rmtree(tmp)
+                    if appending:
+                        shutil.copytree(root, tmp, symlinks=True)
+                        ds = LeRobotDataset.resume(
+                            config.repo_id, root=tmp, video_backend=VIDEO_BACKEND
+                        )
+                    else:
+                        ds = LeRobotDataset.create(
+                            config.repo_id,
+                            fps=fps,
+                            features=features,
+                            root=tmp,
+                            robot_type=ROBOT_TYPE,
+                            use_videos=False,
+                            video_backend=VIDEO_BACKEND,
+                        )
+                for k, piece in enumerate(pieces.pieces):
+                    if config.fast_write:
+                        buf = episode_buffer(
+                            ds.meta.features, piece.frames, prompt, ds.meta.total_episodes, fps
+                        )
+                        ds.save_episode(episode_data=buf)
+                    else:
+                        cols = [(name, piece.frames[name]) for name in features]
+                        for i in range(piece.n_frames):
+                            frame = {name: arr[i] for name, arr in cols}
+                            frame["task"] = prompt
+                            ds.add_frame(frame)
+                        ds.save_episode()
+                    added.append(
+                        provenance_record(info, path, pieces, k, next_index, fps, dyn_source)
+                    )
+                    next_index += 1
+                    report.recorded_s += piece.n_frames / fps
+                bar.set_postfix(added=len(added))
+        except BaseException:
+            if ds is not None:
+                try:
+                    ds.finalize()
+                except Exception:  # the original error matters more
+                    pass
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        if ds is None:  # nothing to add
+            if appending:
+                meta = _read_info_json(root)
+                report.total_episodes = int(meta.get("total_episodes", 0))
+                report.total_frames = int(meta.get("total_frames", 0))
+                say(f"nothing new to add; {root} is unchanged")
+                report.wall_s = time.perf_counter() - t_start
+                return report
+            counts: dict[str, int] = {}
+            for s in report.skipped:
+                key = s.reason.split(":")[0].split(" (")[0]
+                counts[key] = counts.get(key, 0) + 1
+            detail = "; ".join(f"{n} {k}" for k, n in counts.items())
+            raise ConversionError(f"no episodes to convert in {where} ({detail})")
+        try:
+            ds.finalize()
+            write_provenance(tmp, existing + added)
+            meta = _read_info_json(tmp)
+            want_frames = sum(r["frames"] for r in existing + added)
+            if (
+                int(meta.get("total_episodes", -1)) != next_index
+                or int(meta.get("total_frames", -1)) != want_frames
+            ):
+                raise ConversionError(
+                    f"the written dataset holds {meta.get('total_episodes')} episodes and "
+                    f"{meta.get('total_frames')} frames, expected {next_index} and {want_frames}; "
+                    f"nothing was changed at {root}"
+                )
+            _swap_into_place(tmp, root)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    report.added = added
+    report.changed = True
+    report.total_episodes = next_index
+    report.total_frames = sum(r["frames"] for r in existing + added)
+    report.wall_s = time.perf_counter() - t_start
+    return report

@@ -1,0 +1,252 @@
+"""One recorded episode → the frames of one or more dataset episodes ("pieces").
+
+What each feature of the frame at grid time t holds (the control tick at t is the tick that
+started at t; at 50 fps grid points are exactly the ticks, at lower rates every k-th tick):
+
+- ``observation.*``: the observation that tick's controller acted on (measured before the tick).
+- ``action``: the joint targets and feed-forward torques the PD received at that tick, after the
+  safety layer (what the motors got; the controller's raw command stays in the MCAP).
+- ``privileged.wrench``: the true external wrench at each palm during that tick (world frame).
+- ``privileged.hand_pose``: the true palm poses at the end of that tick (torso frame), i.e. how
+  the arm responded to the action; the environment pairs target and hand the same way.
+- ``privileged.dynamics``: the episode's dynamics parameters (constant).
+
+Resampling (see :mod:`conversions.resample`): joints, positions and wrenches lerp; quaternions
+slerp; commands and flags (``action``, ``observation.task``) last at or before t. A grid point
+without its tick (the recorder dropped it) is filled by those policies only if the gap between
+the neighbouring ticks is at most ``max_tick_gap_s`` (default two control periods: one missing
+tick), and the fill is counted and reported; a longer gap splits the episode, and pieces shorter
+than ``min_piece_s`` are dropped, each with a message.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conversions.errors import RecordingError
+from conversions.features import QUAT_SLICES
+from conversions.recording import EpisodeRecording
+from conversions.resample import grid, last_at_or_before, lerp_at, slerp_at, split_on_gaps
+from teleop_data.contract import (
+    ACTION,
+    DYNAMICS_PARAMS,
+    OBS_ENV,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    PRIV_DYNAMICS,
+    PRIV_HAND_POSE,
+    PRIV_WRENCH,
+)
+
+
+@dataclass(frozen=True)
+class ResampleConfig:
+    """Grid and maximum ages. ``fps`` Hz must divide the recording's control rate;
+    ``max_tick_gap_s`` s is the longest gap between consecutive recorded ticks that is bridged
+    (≥ one control period); ``min_piece_s`` s is the shortest piece kept after a split."""
+
+    fps: int = 50
+    max_tick_gap_s: float = 0.04
+    min_piece_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.fps, bool) or not isinstance(self.fps, int) or self.fps <= 0:
+            raise ValueError(f"ResampleConfig.fps must be a positive integer, got {self.fps!r}")
+        if not (math.isfinite(self.max_tick_gap_s) and self.max_tick_gap_s > 0):
+            raise ValueError(
+                f"ResampleConfig.max_tick_gap_s must be > 0 s, got {self.max_tick_gap_s!r}"
+            )
+        if not (math.isfinite(self.min_piece_s) and self.min_piece_s >= 0):
+            raise ValueError(f"ResampleConfig.min_piece_s must be ≥ 0 s, got {self.min_piece_s!r}")
+
+    def step_ns(self, control_period_ns: int) -> int:
+        """Grid period in ns; raises ValueError unless ``fps`` divides the control rate."""
+        control_hz = 1e9 / control_period_ns
+        step = control_period_ns * round(control_hz / self.fps)
+        if round(control_hz / self.fps) < 1 or abs(step * self.fps - 1e9) > 0.5:
+            ok = [f for f in range(round(control_hz), 0, -1) if round(control_hz) % f == 0]
+            raise ValueError(
+                f"fps {self.fps} does not divide the control rate {control_hz:g} Hz; "
+                f"use one of {', '.join(map(str, ok))}"
+            )
+        return int(step)
+
+
+@dataclass
+class Piece:
+    """Frames of one dataset episode cut from a recording: ticks ``[first_tick, end_tick)``."""
+
+    index: int
+    first_tick: int
+    end_tick: int
+    t_ns: np.ndarray  # (n,) int64 grid times since the episode start
+    frames: dict[str, np.ndarray]  # feature → (n, D) float32
+    filled: int = 0  # grid points whose tick was missing, bridged by the resampling policies
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.t_ns.size)
+
+
+@dataclass
+class EpisodePieces:
+    """The pieces of one recording, the ticks dropped with short pieces, and what happened."""
+
+    pieces: list[Piece] = field(default_factory=list)
+    dropped_ticks: int = 0
+    messages: list[str] = field(default_factory=list)
+
+
+def episode_dynamics(rec: EpisodeRecording) -> tuple[np.ndarray, str]:
+    """``privileged.dynamics`` (8,) in :data:`DYNAMICS_PARAMS` order and where it came from:
+    ``recorded`` (an episode metadata entry ``dynamics``, a JSON object of those names) or
+    ``nominal`` (no randomisation recorded: unit scales, zero latency and noise, the door
+    resistance from the layout, the task's object mass; kp/kd scales from the recorded gains)."""
+    import json
+
+    raw = rec.info.episode.get("dynamics")
+    if raw:
+        try:
+            d = json.loads(raw)
+            return np.array([float(d[k]) for k in DYNAMICS_PARAMS]), "recorded"
+        except (ValueError, KeyError, TypeError) as e:
+            raise RecordingError(
+                rec.path,
+                "episode metadata 'dynamics' must be a JSON object with "
+                f"{', '.join(DYNAMICS_PARAMS)} ({e})",
+            ) from e
+    from teleop_data.robot import PDGains
+    from teleop_data.tasks import make_task
+
+    nominal = PDGains()
+    scales = []
+    try:
+        gains = json.loads(rec.info.episode.get("gains", "") or "{}")
+    except ValueError:
+        gains = {}
+    for key in ("kp", "kd"):
+        got = gains.get(key)
+        ref = np.asarray(getattr(nominal, key), dtype=float)
+        if got is not None and len(got) == ref.size:
+            scales.append(float(np.mean(np.asarray(got, dtype=float) / ref)))
+        else:
+            scales.append(1.0)
+    task = make_task(rec.info.task)
+    values = {
+        "mass_scale": 1.0,
+        "friction": 1.0,
+        "kp_scale": scales[0],
+        "kd_scale": scales[1],
+        "latency_s": 0.0,
+        "encoder_noise_rad": 0.0,
+        "door_resistance_n": float(rec.info.layout.get("resistance_n", task.resistance_n())),
+        "object_mass_kg": float(task.object_mass_kg()),
+    }
+    return np.array([values[k] for k in DYNAMICS_PARAMS]), "nominal"
+
+
+def _poses_at(t: np.ndarray, x: np.ndarray, g: np.ndarray, quats: tuple[slice, ...]) -> np.ndarray:
+    """Lerp ``x`` (n, D) onto ``g``, slerping the quaternion slices."""
+    out = lerp_at(t, x, g)
+    for s in quats:
+        out[:, s] = slerp_at(t, x[:, s], g)
+    return out
+
+
+def build_pieces(
+    rec: EpisodeRecording, config: ResampleConfig, dynamics: np.ndarray | None = None
+) -> EpisodePieces:
+    """Cut ``rec`` into gap-free pieces and resample each onto the ``config.fps`` grid."""
+    name = rec.path.name
+    period = rec.info.control_period_ns
+    try:
+        step = config.step_ns(period)
+    except ValueError as e:
+        raise RecordingError(rec.path, str(e)) from e
+    ticks = rec.ticks
+    if rec.wrench is None:
+        raise RecordingError(rec.path, "no /teleop/wrench messages: privileged.wrench is unknown")
+    if dynamics is None:
+        dynamics, _ = episode_dynamics(rec)
+    out = EpisodePieces()
+    # Ticks count only with every tick-synchronous stream present.
+    common, ti, wi = np.intersect1d(ticks.tick, rec.wrench.tick, return_indices=True)
+    if common.size < ticks.tick.size:
+        out.messages.append(
+            f"{name}: {ticks.tick.size - common.size} tick(s) without a wrench message are "
+            "treated as missing"
+        )
+    t = common.astype(np.int64) * period
+    max_gap = int(round(config.max_tick_gap_s * 1e9))
+    if max_gap < period:
+        raise ValueError(
+            f"max_tick_gap_s {config.max_tick_gap_s} s is shorter than the control period "
+            f"{period / 1e9:g} s: no two ticks would ever join"
+        )
+    segments = split_on_gaps(t, max_gap)
+    for (_, prev_end), (next_start, _) in zip(segments[:-1], segments[1:], strict=True):
+        last, first = int(common[prev_end - 1]), int(common[next_start])
+        out.messages.append(
+            f"{name}: ticks {last + 1}–{first - 1} missing ({(first - last) * period / 1e9:.3f} s "
+            f"between recorded ticks, maximum age {config.max_tick_gap_s:g} s): split here"
+        )
+    # Per-feature sources, gathered once for the whole recording.
+    vr = ticks.vr[ti]
+    state = ticks.state[ti]
+    task = ticks.task[ti]
+    env = ticks.env[ti]
+    action = np.concatenate([ticks.q_command[ti], ticks.tau_ff[ti]], axis=1)
+    hand = ticks.hand[ti]
+    wrench = rec.wrench.wrench[wi]
+    for a, b in segments:
+        t0, t_end = int(t[a]), int(t[b - 1]) + period
+        dur = (t_end - t0) / 1e9
+        if dur + 1e-9 < config.min_piece_s:
+            out.dropped_ticks += b - a
+            out.messages.append(
+                f"{name}: ticks {int(common[a])}–{int(common[b - 1])} ({dur:.2f} s) are shorter "
+                f"than the minimum piece {config.min_piece_s:g} s: dropped"
+            )
+            continue
+        ts = t[a:b]
+        g = grid(t0, t_end, step)
+        filled = int(np.count_nonzero(~np.isin(g, ts)))
+        n = g.size
+        frames = {
+            OBS_VR: _poses_at(ts, vr[a:b], g, QUAT_SLICES[OBS_VR]),
+            OBS_STATE: lerp_at(ts, state[a:b], g),
+            OBS_TASK: last_at_or_before(ts, task[a:b], g, max_gap),
+            OBS_ENV: _poses_at(ts, env[a:b], g, QUAT_SLICES[OBS_ENV]),
+            ACTION: last_at_or_before(ts, action[a:b], g, max_gap),
+            PRIV_WRENCH: lerp_at(ts, wrench[a:b], g),
+            PRIV_HAND_POSE: _poses_at(ts, hand[a:b], g, QUAT_SLICES[PRIV_HAND_POSE]),
+            PRIV_DYNAMICS: np.broadcast_to(dynamics, (n, dynamics.size)),
+        }
+        for k, v in frames.items():
+            v32 = np.ascontiguousarray(v, dtype=np.float32)
+            if not np.isfinite(v32).all():
+                row = int(np.flatnonzero(~np.isfinite(v32).all(axis=1))[0])
+                raise RecordingError(
+                    rec.path, f"{k} is not finite at grid time {(g[row] - t0) / 1e9:.3f} s"
+                )
+            frames[k] = v32
+        if filled:
+            out.messages.append(
+                f"{name}: {filled} grid point(s) had no tick of their own (dropped by the "
+                f"recorder); filled from the neighbouring ticks (gap ≤ {config.max_tick_gap_s:g} s)"
+            )
+        out.pieces.append(
+            Piece(
+                index=len(out.pieces),
+                first_tick=int(common[a]),
+                end_tick=int(common[b - 1]) + 1,
+                t_ns=g - t0,
+                frames=frames,
+                filled=filled,
+            )
+        )
+    return out

@@ -1,0 +1,103 @@
+"""Helpers for the conversion tests: recording sessions with the real recorder (its CLI, in a
+subprocess: the converter never imports ``recorders``) and editing copies of episode files."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+REPO_ID = "local/g1_teleop_test"
+CONTROL_PERIOD_NS = 20_000_000
+
+TICK_TOPICS = (
+    "/teleop/tick",
+    "/teleop/command",
+    "/teleop/wrench",
+    "/teleop/safety",
+    "/tf",
+    "/ik/left/target",
+    "/ik/right/target",
+)
+"""Topics the recorder writes once per tick, stamped with the tick's sim time."""
+
+
+def env() -> dict[str, str]:
+    e = dict(os.environ)
+    e.setdefault("HF_HUB_OFFLINE", "1")
+    e.setdefault("MUJOCO_GL", "egl")
+    return e
+
+
+def record(out: Path, episodes: int = 1, seed: int = 0, *args: str, timeout: float = 600) -> Path:
+    """Run ``record-session`` (scripted operator, IK+PD) into ``out``; returns ``out``."""
+    cmd = [
+        str(BIN / "record-session"),
+        "--episodes",
+        str(episodes),
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        "--status-interval",
+        "30",
+        *args,
+    ]
+    r = subprocess.run(cmd, cwd=REPO, env=env(), capture_output=True, text=True, timeout=timeout)
+    if r.returncode != 0:
+        raise RuntimeError(f"record-session failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
+    return out
+
+
+def rewrite_mcap(
+    src: Path,
+    dst: Path,
+    *,
+    drop_ticks: Callable[[int], bool] | None = None,
+    metadata: dict[str, dict[str, str]] | None = None,
+) -> Path:
+    """Copy the episode file ``src`` to ``dst`` (same records, re-chunked), leaving out every
+    per-tick message of the ticks where ``drop_ticks(tick)`` is true (as the recorder does when
+    its queue is full) and updating the named metadata records with ``metadata``."""
+    metadata = metadata or {}
+    with open(src, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        header = reader.get_header()
+        meta = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        atts = list(reader.iter_attachments())
+        msgs = list(reader.iter_messages(log_time_order=False))
+    with open(dst, "wb") as out:
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start(profile=header.profile, library=header.library)
+        sids = {
+            sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        cids = {
+            cid: w.register_channel(
+                c.topic, c.message_encoding, sids[c.schema_id], dict(c.metadata)
+            )
+            for cid, c in summary.channels.items()
+        }
+        for a in atts:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for _, channel, m in msgs:
+            if drop_ticks is not None and channel.topic in TICK_TOPICS:
+                if drop_ticks(int(round(m.publish_time / CONTROL_PERIOD_NS))):
+                    continue
+            w.add_message(cids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        names = {n for n, _ in meta}
+        for name, rec in meta:
+            w.add_metadata(name, {**rec, **metadata.get(name, {})})
+        for name, rec in metadata.items():
+            if name not in names:
+                w.add_metadata(name, rec)
+        w.finish()
+    return dst
