@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from teleop_data.contract import (
     ACTION,
-    DYNAMICS_PARAMS,
     FEATURE_DIMS,
     OBS_ENV,
     OBS_STATE,
@@ -19,9 +18,8 @@ from teleop_data.contract import (
     PRIV_DYNAMICS,
     PRIV_HAND_POSE,
     PRIV_WRENCH,
-    TASKS,
 )
-from teleop_data.robot import ARM_JOINTS
+from teleop_data.contract import FEATURE_NAMES as CONTRACT_FEATURE_NAMES
 
 ROBOT_TYPE = "unitree_g1_arms"
 """``robot_type`` in the dataset's info.json."""
@@ -33,26 +31,8 @@ TASK_PROMPTS: dict[str, str] = {
 }
 """The LeRobot ``task`` string of each recorded task (one per episode)."""
 
-_POSE = [f"{s}_{c}" for s in ("left", "right") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
-
-FEATURE_NAMES: dict[str, list[str]] = {
-    OBS_VR: _POSE,
-    OBS_STATE: [f"{j}.pos" for j in ARM_JOINTS] + [f"{j}.vel" for j in ARM_JOINTS],
-    OBS_TASK: [*TASKS, "left_gripper", "right_gripper", "engaged"],
-    OBS_ENV: [
-        *(f"box_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
-        *(f"rod_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
-        "door_angle",
-        "door_rate",
-    ],
-    ACTION: [f"{j}.q_target" for j in ARM_JOINTS] + [f"{j}.tau_ff" for j in ARM_JOINTS],
-    PRIV_WRENCH: [
-        f"{s}_{c}" for s in ("left", "right") for c in ("fx", "fy", "fz", "tx", "ty", "tz")
-    ],
-    PRIV_HAND_POSE: _POSE,
-    PRIV_DYNAMICS: list(DYNAMICS_PARAMS),
-}
-"""Per-dimension names of every feature, in the contract's order."""
+# Per-dimension names of every feature live with the contract.
+FEATURE_NAMES = CONTRACT_FEATURE_NAMES
 
 FEATURE_ORDER: tuple[str, ...] = (
     OBS_VR,

@@ -74,6 +74,44 @@ FEATURE_DIMS: dict[str, int] = {
 POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
 
 
+def _feature_names() -> dict[str, list[str]]:
+    from teleop_data.robot import ARM_JOINTS
+
+    pose = [f"{s}_{c}" for s in ("left", "right") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    names = {
+        OBS_VR: pose,
+        OBS_STATE: [f"{j}.pos" for j in ARM_JOINTS] + [f"{j}.vel" for j in ARM_JOINTS],
+        OBS_TASK: [*TASKS, "left_gripper", "right_gripper", "engaged"],
+        OBS_ENV: [
+            *(f"box_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
+            *(f"rod_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
+            "door_angle",
+            "door_rate",
+        ],
+        ACTION: [f"{j}.q_target" for j in ARM_JOINTS] + [f"{j}.tau_ff" for j in ARM_JOINTS],
+        PRIV_WRENCH: [
+            f"{s}_{c}" for s in ("left", "right") for c in ("fx", "fy", "fz", "tx", "ty", "tz")
+        ],
+        PRIV_HAND_POSE: pose,
+        PRIV_DYNAMICS: list(DYNAMICS_PARAMS),
+    }
+    for k, n in names.items():
+        assert len(n) == FEATURE_DIMS[k], (k, len(n))
+    return names
+
+
+FEATURE_NAMES: dict[str, list[str]] = _feature_names()
+"""Per-dimension names of every feature, in the contract's order."""
+
+
+def lerobot_features() -> dict[str, dict]:
+    """LeRobot feature specs of the contract: float32, shapes and per-dimension names."""
+    return {
+        k: {"dtype": "float32", "shape": (FEATURE_DIMS[k],), "names": list(n)}
+        for k, n in FEATURE_NAMES.items()
+    }
+
+
 def validate_task(task: str) -> str:
     """Return ``task`` if it is known, else raise ValueError listing the valid names."""
     if task not in TASKS:

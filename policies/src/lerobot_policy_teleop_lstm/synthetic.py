@@ -16,8 +16,6 @@ import numpy as np
 
 from teleop_data.contract import (
     ACTION,
-    DYNAMICS_PARAMS,
-    FEATURE_DIMS,
     OBS_ENV,
     OBS_STATE,
     OBS_TASK,
@@ -26,6 +24,7 @@ from teleop_data.contract import (
     PRIV_HAND_POSE,
     PRIV_WRENCH,
     TASKS,
+    lerobot_features,
 )
 
 FPS = 50
@@ -34,36 +33,9 @@ _HOME_Q = np.array([0.3, 0.12, 0.0, -0.2, 0.0, 0.2, 0.0, 0.3, -0.12, 0.0, -0.2, 
 _HOME_P = np.array([[0.28, 0.2, 0.1], [0.28, -0.2, 0.1]])
 
 
-def _joint_names() -> list[str]:
-    from teleop_data.robot import ARM_JOINTS  # lazy: it loads MuJoCo
-
-    return list(ARM_JOINTS)
-
-
 def contract_dataset_features() -> dict[str, dict]:
     """LeRobot feature specs (float32, shapes and per-dimension names) of the contract."""
-    joints = _joint_names()
-    pose = [f"{s}_{c}" for s in ("left", "right") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
-    names = {
-        OBS_VR: pose,
-        OBS_STATE: [f"{j}.pos" for j in joints] + [f"{j}.vel" for j in joints],
-        OBS_TASK: [*TASKS, "left_gripper", "right_gripper", "engaged"],
-        OBS_ENV: [
-            *(f"box_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
-            *(f"rod_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
-            "door_angle",
-            "door_rate",
-        ],
-        ACTION: [f"{j}.q_target" for j in joints] + [f"{j}.tau_ff" for j in joints],
-        PRIV_WRENCH: [
-            f"{s}_{c}" for s in ("left", "right") for c in ("fx", "fy", "fz", "tx", "ty", "tz")
-        ],
-        PRIV_HAND_POSE: pose,
-        PRIV_DYNAMICS: list(DYNAMICS_PARAMS),
-    }
-    for k, n in names.items():
-        assert len(n) == FEATURE_DIMS[k], (k, len(n))
-    return {k: {"dtype": "float32", "shape": (FEATURE_DIMS[k],), "names": names[k]} for k in names}
+    return lerobot_features()
 
 
 def _axis_angle_quat(r: np.ndarray) -> np.ndarray:
