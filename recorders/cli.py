@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -30,6 +31,7 @@ examples:
   record-session --task pick_place --episodes 3 --out recordings/
   record-session --task door --force 30 --controller ik_gravity --seed 100 --episodes 20
   record-session --task bimanual_insert --viewer --realtime
+  record-session --input webxr --task pick_place --episodes 5   # a Quest 3: docs/webxr.md
 
 Ctrl-C (SIGINT) or SIGTERM ends the current episode cleanly (outcome "interrupted") and stops;
 a second Ctrl-C stops at once and the unfinished file is recovered at the next start.
@@ -120,8 +122,8 @@ def build_record_parser() -> argparse.ArgumentParser:
         "--input",
         default="scripted",
         metavar="SOURCE",
-        help="scripted (the task's scripted operator) | webxr (arrives with the WebXR issue); "
-        "default: scripted",
+        help="scripted (the task's scripted operator) | webxr (a Quest 3, or any browser, "
+        "through the page this serves: docs/webxr.md); default: scripted",
     )
     p.add_argument(
         "--force",
@@ -178,8 +180,41 @@ def build_record_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave .part files of earlier crashes alone (default: recover them first)",
     )
+    w = p.add_argument_group("webxr (with --input webxr; see docs/webxr.md)")
+    w.add_argument(
+        "--host",
+        metavar="ADDR",
+        help="interface to serve the page on (default: 127.0.0.1); anything else, e.g. 0.0.0.0 "
+        "for the LAN, requires the random token in the printed URL",
+    )
+    w.add_argument("--port", type=_port, metavar="PORT", help="HTTPS port (default: 8443; 0: any)")
+    w.add_argument("--cert", type=Path, metavar="PEM", help="your own TLS certificate (with --key)")
+    w.add_argument("--key", type=Path, metavar="PEM", help="its private key (with --cert)")
+    w.add_argument(
+        "--cert-dir",
+        type=Path,
+        metavar="DIR",
+        help="where the self-signed certificate is made once and kept "
+        "(default: ~/.config/g1-teleop/webxr)",
+    )
     p.add_argument("--verbose", action="store_true", help="show the safety layer's warnings")
     return p
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid port: {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")
+    return v
+
+
+def _webxr_options(args: argparse.Namespace) -> dict:
+    """The --input webxr options that were given (as WebXRConfig fields)."""
+    names = ("host", "port", "cert", "key", "cert_dir")
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
 
 
 def record_main(argv: list[str] | None = None) -> int:
@@ -190,11 +225,21 @@ def record_main(argv: list[str] | None = None) -> int:
     from teleop_data.contract import validate_task
 
     # The cheap checks first, before MuJoCo and mink load (RecordSession repeats them).
+    input_options = _webxr_options(args)
     try:
         validate_task(args.task)
+        if input_options:
+            if args.input != "webxr":
+                flags = ", ".join("--" + k.replace("_", "-") for k in input_options)
+                raise ValueError(f"{flags}: only with --input webxr")
+            from recorders.webxr.config import WebXRConfig
+
+            WebXRConfig(**input_options)
         prepare_output_dir(args.out, int(args.min_free_mb * 2**20))
     except (ValueError, OutputDirError) as e:
-        return _fail(prog, str(e), 2)
+        # WebXRConfig names its fields: say the flags instead.
+        text = re.sub(r"WebXRConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(e))
+        return _fail(prog, text, 2)
     from recorders.recorder import RecorderConfig, RecorderError
     from recorders.session import RecordSession, SessionConfig, SessionError
 
@@ -216,6 +261,7 @@ def record_main(argv: list[str] | None = None) -> int:
             recorder=RecorderConfig(
                 queue_slots=args.queue_size, flush_interval_s=args.flush_interval
             ),
+            input_options=input_options,
         )
     except ValueError as e:
         return _fail(prog, str(e).removeprefix("SessionConfig."), 2)

@@ -1,7 +1,7 @@
 """Input sources for ``record-session`` and the terminal keys for episode controls.
 
 ``scripted``: the task's scripted human-like operator (it engages, works, and presses A itself).
-``webxr``: a headset through WebXR; it arrives with its own issue, this module holds the hook.
+``webxr``: a headset (or the page's virtual controller) through WebXR: :mod:`recorders.webxr`.
 Episode controls come from the input as face buttons (A save, B discard, X mark success, Y mark
 fail: :data:`teleop_data.loop.EVENT_BUTTONS`); with a human input, keys in the terminal press the
 same buttons (:class:`KeyButtons`), so every control takes the one path through the loop.
@@ -29,30 +29,37 @@ TERMINAL_KEYS: dict[str, str] = {"s": "A", "d": "B", "y": "X", "n": "Y"}
 
 @dataclass
 class InputBinding:
-    """An input source and how the session treats it (a human input forces real-time pacing)."""
+    """An input source and how the session treats it (a human input forces real-time pacing).
+
+    ``on_tick(record)``, if set, runs after every control tick and returns (level, text) lines
+    for the recording's log; ``close()``, if set, runs once when the session ends."""
 
     name: str
     source: InputSource
     human: bool
     config: dict
+    on_tick: Callable[[object], list[tuple[str, str]]] | None = None
+    close: Callable[[], None] | None = None
 
 
-def make_input(spec: str, task: str) -> InputBinding:
-    """The input source ``spec`` (see :data:`INPUTS`) for ``task``.
+def make_input(spec: str, task: str, **options) -> InputBinding:
+    """The input source ``spec`` (see :data:`INPUTS`) for ``task``; ``options`` configure it
+    (webxr: :class:`recorders.webxr.WebXRConfig` fields; its server starts with the first
+    episode).
 
-    Raises ValueError for an unknown name (listing the valid ones) and NotImplementedError for
-    ``webxr``, which arrives with its own issue.
+    Raises ValueError for an unknown name (listing the valid ones) or bad options.
     """
     if spec == "scripted":
+        if options:
+            raise ValueError(f"input 'scripted' takes no options, got {sorted(options)}")
         from teleop_data.operators import make_operator
 
         op = make_operator(task)
         return InputBinding("scripted", op, human=False, config=dataclasses.asdict(op.config))
     if spec == "webxr":
-        raise NotImplementedError(
-            "--input webxr arrives with the WebXR issue (a Quest 3 through the browser); "
-            "until then use --input scripted"
-        )
+        from recorders.webxr import make_binding
+
+        return make_binding(**options)
     raise ValueError(f"unknown input {spec!r}; valid: {', '.join(INPUTS)}")
 
 

@@ -53,7 +53,8 @@ class SessionError(RuntimeError):
 class SessionConfig:
     """What ``record-session`` runs. ``force_n`` N (palm force magnitude), ``min_free_mb`` MiB
     the output folder needs before starting, ``status_interval_s`` s between plain status lines
-    (0: every tick), ``state_every_s`` s of sim time between MujocoState snapshots."""
+    (0: every tick), ``state_every_s`` s of sim time between MujocoState snapshots.
+    ``input_options`` configure the input (webxr: :class:`recorders.webxr.WebXRConfig` fields)."""
 
     task: str = "pick_place"
     episodes: int = 1
@@ -70,6 +71,7 @@ class SessionConfig:
     recover: bool = True
     verbose: bool = False
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    input_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         validate_task(self.task)
@@ -84,6 +86,10 @@ class SessionConfig:
         if self.input not in INPUTS:
             raise ValueError(
                 f"SessionConfig.input: unknown input {self.input!r}; valid: {', '.join(INPUTS)}"
+            )
+        if not isinstance(self.input_options, dict):
+            raise ValueError(
+                f"SessionConfig.input_options must be a dict, got {type(self.input_options)!r}"
             )
         if not (math.isfinite(self.force_n) and self.force_n >= 0):
             raise ValueError(
@@ -213,7 +219,7 @@ class RecordSession:
                 "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset); run without "
                 "--viewer, or under a desktop session or X forwarding"
             )
-        binding = make_input(cfg.input, cfg.task)  # webxr: NotImplementedError, before any work
+        binding = make_input(cfg.input, cfg.task, **cfg.input_options)  # bad options: ValueError
         result = SessionResult()
         recorder = Recorder(cfg.recorder)
         recorder.start()  # the writer process starts (~1 s) while the controller and scene build
@@ -237,6 +243,8 @@ class RecordSession:
                 self._record(out, manifest, binding, controller, recorder, result)
         finally:
             self._restore_signals()
+            if binding.close is not None:
+                binding.close()
             recorder.close()
             self.status.close()
         result.stopped_by = self._stop
@@ -333,6 +341,7 @@ class RecordSession:
                     realtime=cfg.realtime or binding.human,
                     viewer=viewer,
                     term=term,
+                    on_tick=binding.on_tick,
                 )
                 manifest.upsert(entry)
                 manifest.save()
@@ -373,6 +382,7 @@ class RecordSession:
         realtime: bool,
         viewer,
         term: TerminalKeys,
+        on_tick=None,
     ) -> EpisodeEntry:
         from teleop_data.robot import CONTROL_DT, model_hash
 
@@ -411,6 +421,9 @@ class RecordSession:
             # Paced to the wall clock a full queue drops (counted); unpaced the loop waits.
             recorder.tick(rec, controller.last, wait=not realtime)
             ticks += 1
+            if on_tick is not None:  # the input's feedback (webxr: haptics, status, latency)
+                for level, text in on_tick(rec):
+                    recorder.log(level, text, rec.t)
             for e in rec.events:
                 recorder.event(e, rec.t, source="operator", tick=ticks - 1)
             if rec.success and not success_seen:

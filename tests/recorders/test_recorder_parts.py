@@ -167,8 +167,10 @@ def test_key_buttons_press_once_through_the_frames() -> None:
 
 def test_inputs() -> None:
     assert make_input("scripted", "door").human is False
-    with pytest.raises(NotImplementedError, match="WebXR issue"):
-        make_input("webxr", "door")
+    webxr = make_input("webxr", "door", port=0)  # its server starts with the first episode
+    assert webxr.human is True and webxr.on_tick is not None and webxr.close is not None
+    with pytest.raises(ValueError, match="takes no options"):
+        make_input("scripted", "door", port=0)
     with pytest.raises(ValueError, match="valid: scripted, webxr"):
         make_input("leap", "door")
 

@@ -210,7 +210,8 @@ def test_a_full_output_folder_fails_before_the_session(tmp_path: Path) -> None:
         ),
         (["--controller", "mpc"], "unknown controller 'mpc'; valid: ik, ik_gravity, policy:PATH"),
         (["--controller", "policy:/nowhere"], "policy:/nowhere"),
-        (["--input", "webxr"], "arrives with the WebXR issue"),
+        (["--host", "0.0.0.0"], "--host: only with --input webxr"),
+        (["--input", "webxr", "--cert", "c.pem"], "--cert and --key go together"),
         (["--input", "kinect"], "unknown input 'kinect'; valid: scripted, webxr"),
     ],
 )
