@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from teleop_data.cli.argtypes import nonneg_float, positive_float
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 CONVERT_DESCRIPTION = """\
@@ -37,26 +39,6 @@ Reading it back offline: HF_HUB_OFFLINE=1, then
 Exit status: 0 done (also when --append found nothing new), 1 conversion failed (the message
 names the file; the dataset at --root is unchanged), 2 bad arguments or a missing input.
 """
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return v
-
-
-def _nonneg_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v >= 0:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {text}")
-    return v
 
 
 def convert_parser() -> argparse.ArgumentParser:
@@ -115,7 +97,7 @@ def convert_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-gap",
-        type=_positive_float,
+        type=positive_float("time in s"),
         default=0.04,
         metavar="S",
         help="longest gap between recorded ticks that is bridged by interpolation; "
@@ -123,7 +105,7 @@ def convert_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--min-episode",
-        type=_nonneg_float,
+        type=nonneg_float("time in s"),
         default=1.0,
         metavar="S",
         help="drop pieces shorter than this after a split (default: 1.0 s)",

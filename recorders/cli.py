@@ -7,11 +7,11 @@ errors are instant.
 from __future__ import annotations
 
 import argparse
-import math
 import re
 import sys
 from pathlib import Path
 
+from teleop_data.cli.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
 from teleop_data.contract import TASKS
 
 RECORD_DESCRIPTION = """\
@@ -41,49 +41,6 @@ folder, 130 interrupted by SIGINT, 143 by SIGTERM.
 """
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {v}")
-    return v
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
-    return v
-
-
-def _nonneg_float(what: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"invalid {what}: {text!r}") from None
-        if not math.isfinite(v) or v < 0:
-            raise argparse.ArgumentTypeError(f"{what} must be finite and ≥ 0, got {text!r}")
-        return v
-
-    return parse
-
-
-def _positive_float(what: str):
-    def parse(text: str) -> float:
-        v = _nonneg_float(what)(text)
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"{what} must be > 0, got {text!r}")
-        return v
-
-    return parse
-
-
 def _fail(prog: str, message: str, code: int) -> int:
     print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
     return code
@@ -102,7 +59,7 @@ def build_record_parser() -> argparse.ArgumentParser:
         "--task", default="pick_place", help=f"one of {', '.join(TASKS)} (default: pick_place)"
     )
     p.add_argument(
-        "--episodes", type=_positive_int, default=1, metavar="N", help="episodes (default: 1)"
+        "--episodes", type=positive_int, default=1, metavar="N", help="episodes (default: 1)"
     )
     p.add_argument(
         "--out",
@@ -127,13 +84,13 @@ def build_record_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--force",
-        type=_nonneg_float("force in N"),
+        type=nonneg_float("force in N"),
         default=0.0,
         metavar="N",
         help="external force magnitude at each palm, newtons (default: 0)",
     )
     p.add_argument(
-        "--seed", type=_nonneg_int, default=0, help="episode i uses seed SEED+i (default: 0)"
+        "--seed", type=nonneg_int, default=0, help="episode i uses seed SEED+i (default: 0)"
     )
     p.add_argument(
         "--realtime",
@@ -146,7 +103,7 @@ def build_record_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("recorder")
     g.add_argument(
         "--queue-size",
-        type=_positive_int,
+        type=positive_int,
         default=2048,
         metavar="SLOTS",
         help="recorder queue capacity in items (one tick each; default: 2048 ≈ 41 s at 50 Hz); "
@@ -154,7 +111,7 @@ def build_record_parser() -> argparse.ArgumentParser:
     )
     g.add_argument(
         "--flush-interval",
-        type=_positive_float("flush interval in s"),
+        type=positive_float("flush interval in s"),
         default=1.0,
         metavar="S",
         help="flush to the OS at least this often, in wall and in sim time (default: 1); about "
@@ -162,7 +119,7 @@ def build_record_parser() -> argparse.ArgumentParser:
     )
     g.add_argument(
         "--min-free-mb",
-        type=_nonneg_float("free space in MiB"),
+        type=nonneg_float("free space in MiB"),
         default=200.0,
         metavar="MB",
         help="refuse to start with less free space in DIR; stop cleanly below a quarter of it "
@@ -170,7 +127,7 @@ def build_record_parser() -> argparse.ArgumentParser:
     )
     g.add_argument(
         "--status-interval",
-        type=_nonneg_float("status interval in s"),
+        type=nonneg_float("status interval in s"),
         default=2.0,
         metavar="S",
         help="seconds between status lines when not on a terminal; 0: every tick (default: 2)",
@@ -351,7 +308,7 @@ def build_replay_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="pace the replay to the wall clock")
     p.add_argument(
         "--tolerance",
-        type=_positive_float("tolerance in rad"),
+        type=positive_float("tolerance in rad"),
         default=1e-6,
         metavar="RAD",
         help="largest joint deviation accepted (default: 1e-6)",

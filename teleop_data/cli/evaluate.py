@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
 from pathlib import Path
 
+from teleop_data.cli.argtypes import nonneg_float, nonneg_int, positive_int
 from teleop_data.contract import TASKS
 
 PROG = "evaluate"
@@ -43,36 +43,6 @@ Exit status: 0 ok, 1 the evaluation could not run (robot model, policy), 2 bad a
 """
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {v}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
-    return v
-
-
-def _force(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid force in N: {text!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"force must be a finite magnitude ≥ 0 N, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``evaluate`` argument parser."""
     p = argparse.ArgumentParser(
@@ -97,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--force",
         nargs="+",
-        type=_force,
+        type=nonneg_float("force in N"),
         default=[0.0],
         metavar="N",
         help="external force magnitude(s) at each palm, in newtons, one cell each "
@@ -105,20 +75,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--episodes",
-        type=_positive_int,
+        type=positive_int,
         default=50,
         metavar="K",
         help="episodes per (task, force) cell (default: 50)",
     )
     p.add_argument(
         "--seed",
-        type=_seed,
+        type=nonneg_int,
         default=0,
         help="first episode seed; episode i uses SEED+i (default: 0)",
     )
     p.add_argument(
         "--jobs",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         metavar="N",
         help="worker processes, one cell each at a time (default: 1)",
