@@ -4,10 +4,11 @@ Records a session first (``record-session --task pick_place --episodes N``) unle
 ``--recordings DIR`` names one, then converts it repeatedly into fresh dataset roots with the
 process pinned to one CPU. The real-time factor is the recorded duration of the converted
 episodes divided by the wall time of the whole conversion (``convert_sessions``: reading,
-resampling, LeRobot's writer, ``finalize()``, the rename into place), median of the repeats;
-LeRobot's import (once per process) is reported apart. The stages are timed on their own too:
-reading + resampling without writing, and the conversion with LeRobot's image-embedding pass
-left on (what LeRobot does by default; see conversions/lerobot_io.py). Target: ≥ 100× real time.
+resampling, writing, ``finalize()``, the checks and the rename into place), median of the
+repeats; LeRobot's import (once per process) is reported apart. The stages are timed on their
+own too (reading + resampling without writing; the direct writer alone on the same frames), and
+the whole conversion through LeRobot's own writing API (``--writer lerobot``: ``add_frame`` +
+``save_episode``) for reference. Target: ≥ 100× real time.
 
     python benchmarks/bench_conversion.py --episodes 3 --repeats 5
 """
@@ -52,42 +53,27 @@ def read_and_resample(files: list[Path]) -> tuple[float, list]:
     for f in files:
         data = read_bytes(f)
         info = read_info(f, data)
-        rec = read_episode(f, controller=False, logs=False, data=data, info=info)
+        rec = read_episode(f, controller=False, logs=False, targets=False, data=data, info=info)
         dyn, _ = episode_dynamics(rec)
         pieces += build_pieces(rec, ResampleConfig(fps=50), dyn).pieces
     return time.perf_counter() - t0, pieces
 
 
 def write_only(pieces: list, root: Path) -> float:
-    """s for LeRobot alone to write these pieces: create, save_episode each, finalize."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
+    """s for the direct writer alone to write these pieces: create, add each, finalize."""
+    from conversions.dataset_writer import DatasetWriter
     from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
-    from conversions.lerobot_io import (
-        VIDEO_BACKEND,
-        episode_buffer,
-        quiet_lerobot,
-        skip_image_embedding,
-    )
 
-    features = dataset_features()
     prompt = task_prompt("pick_place")
-    with quiet_lerobot(), skip_image_embedding(features):
-        t0 = time.perf_counter()
-        ds = LeRobotDataset.create(
-            "local/bench", fps=50, features=features, root=root, robot_type=ROBOT_TYPE,
-            use_videos=False, video_backend=VIDEO_BACKEND,
-        )  # fmt: skip
-        try:
-            for p in pieces:
-                buf = episode_buffer(ds.meta.features, p.frames, prompt, ds.meta.total_episodes, 50)
-                ds.save_episode(episode_data=buf)
-        finally:
-            ds.finalize()
-        return time.perf_counter() - t0
+    t0 = time.perf_counter()
+    w = DatasetWriter.create(root, "local/bench", 50, dataset_features(), ROBOT_TYPE)
+    for p in pieces:
+        w.add_episode(p.frames, prompt)
+    w.finalize()
+    return time.perf_counter() - t0
 
 
-def convert(src: Path, root: Path, fast_write: bool = True):
+def convert(src: Path, root: Path, writer: str = "direct"):
     from conversions.dataset import ConvertConfig, convert_sessions
 
     if root.exists():
@@ -95,7 +81,7 @@ def convert(src: Path, root: Path, fast_write: bool = True):
     t0 = time.perf_counter()
     report = convert_sessions(
         [src],
-        ConvertConfig(root=root, repo_id="local/bench", progress=False, fast_write=fast_write),
+        ConvertConfig(root=root, repo_id="local/bench", progress=False, writer=writer),
     )
     return time.perf_counter() - t0, report
 
@@ -131,7 +117,7 @@ def main() -> None:
             writes.append(write_only(pieces, work / f"w{i}"))
             w, report = convert(src, work / f"ds{i}")
             walls.append(w)
-        slow_wall, _ = convert(src, work / "slow", fast_write=False)
+        slow_wall, _ = convert(src, work / "slow", writer="lerobot")
         recorded = report.recorded_s
         wall = float(np.median(walls))
         read = float(np.median(reads))
@@ -140,10 +126,10 @@ def main() -> None:
         rtf = recorded / wall
         n_ep = len(report.added)
         rows = [
-            ("whole conversion (`convert_sessions`)", walls),
+            ("whole conversion (`convert_sessions`, direct writer)", walls),
             ("of which: reading + resampling, no writing", reads),
-            ("of which: LeRobot writing the same frames alone", writes),
-            ("whole conversion with LeRobot's add_frame + embedding pass", [slow_wall]),
+            ("of which: the direct writer alone on the same frames", writes),
+            ("whole conversion through LeRobot's API (`--writer lerobot`)", [slow_wall]),
         ]
         table = "\n".join(
             f"| {name} | {1000 * np.median(v):.0f} | {1000 * min(v):.0f} | "
@@ -159,26 +145,26 @@ Machine: {machine()}; pinned to CPU {cpu}. Command: \
 
 {n_ep} recorded pick_place episodes ({recorded:.1f} s, {frames} frames at 50 fps) converted \
 into a fresh dataset {args.repeats} times (median and best wall time). Real-time factor = \
-recorded seconds / wall seconds. LeRobot's import ({import_s:.1f} s, once per process) is not \
-included. Load average at the start: {load:.1f} (2 cores, shared with other jobs). Target \
-≥ {TARGET:.0f}× real time on one core: **{verdict}** ({rtf:.0f}× median, \
-{recorded / min(walls):.0f}× best).
+recorded seconds / wall seconds of the whole `convert_sessions` call (finding the files, \
+hashing, reading, resampling, writing, `finalize()`, the count check and the rename into \
+place). LeRobot's import ({import_s:.1f} s, once per process) is not included. Load average at \
+the start: {load:.1f} (2 cores, shared with other jobs). Target ≥ {TARGET:.0f}× real time on \
+one core: **{verdict}** ({rtf:.0f}× median, {recorded / min(walls):.0f}× best).
 
 {HEAD}
 {table}
 
-Reading: {"the target is met" if rtf >= TARGET else "the target is missed"}, and LeRobot's \
-writer sets the pace. Given the frames already in memory, LeRobot alone writes them at \
-{recorded / write:.0f}× real time here ({1000 * write / n_ep:.0f} ms per \
-{recorded / n_ep:.1f} s episode): `save_episode` turns every row into Python objects in \
-`datasets.Dataset.from_dict`, computes per-episode statistics (quantiles and histograms of \
-every dimension), looks the task up once per frame and writes parquet. Our side (chunk scan of \
-the MCAP, protobuf decoding, numpy resampling) runs at {recorded / read:.0f}×. Already \
-applied: one `save_episode(episode_data=...)` per episode instead of an `add_frame` per frame, \
-and skipping LeRobot's row-by-row image-embedding map for this image-free dataset (same files, \
-tested); LeRobot's default path runs at {recorded / slow_wall:.0f}×. Reaching 100× on this \
-machine would need a faster writer than LeRobot 0.6.1's (e.g. building the episode's Arrow \
-table directly), which would give up writing through LeRobot's own API."""
+Reading: the dataset is written by `conversions/dataset_writer.py`, which builds each \
+episode's Arrow table from the numpy frames and computes LeRobot's per-episode statistics \
+(including the 5,000-bin histogram quantiles) vectorised over all dimensions, with LeRobot's \
+own metadata functions for `info.json`, tasks and the aggregated `stats.json`. The files equal \
+those of LeRobot's own API on the same recordings (tests: data, episode rows and tasks \
+identical, per-episode statistics bit-equal, dataset statistics within 1e-9) and read back \
+with `LeRobotDataset`. Through LeRobot's API the same conversion runs at \
+{recorded / slow_wall:.0f}× (`add_frame` per frame, `datasets.Dataset.from_dict`, a Python \
+histogram loop per dimension, the image-embedding map). Of the direct path's time, reading \
+(chunk decompression, protobuf decoding through one merged parse per topic) and resampling take \
+{100 * read / wall:.0f} %, writing {100 * write / wall:.0f} %."""
         print(body)
         if not args.no_write:
             write_section("conversion", body)

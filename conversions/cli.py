@@ -115,6 +115,13 @@ def convert_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip unreadable or corrupt files with a message instead of stopping",
     )
+    p.add_argument(
+        "--writer",
+        choices=("direct", "lerobot"),
+        default="direct",
+        help="direct: this package's LeRobot v3 writer (default, ~20x faster); lerobot: "
+        "LeRobot's own add_frame + save_episode (same dataset, for reference)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors and the summary")
     return p
@@ -147,6 +154,7 @@ def convert_main(argv: list[str] | None = None) -> int:
             include_failed=args.include_failed,
             include_recovered=args.include_recovered,
             skip_bad=args.skip_bad,
+            writer=args.writer,
             progress=not (args.no_progress or args.quiet) and sys.stderr.isatty(),
         )
         if config.resample.fps > 50 or 50 % config.resample.fps:

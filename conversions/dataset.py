@@ -25,15 +25,11 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from conversions.dataset_writer import DatasetWriter
 from conversions.errors import ConversionError, RecordingError
 from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
 from conversions.frames import EpisodePieces, ResampleConfig, build_pieces, episode_dynamics
-from conversions.lerobot_io import (
-    VIDEO_BACKEND,
-    episode_buffer,
-    quiet_lerobot,
-    skip_image_embedding,
-)
+from conversions.lerobot_io import VIDEO_BACKEND, quiet_lerobot
 from conversions.recording import (
     EpisodeInfo,
     find_episode_files,
@@ -42,6 +38,7 @@ from conversions.recording import (
     read_info,
 )
 
+WRITERS = ("direct", "lerobot")
 PROVENANCE_FILE = Path("meta") / "provenance.jsonl"
 INFO_FILE = Path("meta") / "info.json"
 
@@ -51,9 +48,9 @@ class ConvertConfig:
     """What :func:`convert_sessions` builds. ``root`` is the dataset folder, ``repo_id`` its
     LeRobot name (``owner/name``); ``append`` adds to an existing dataset, ``overwrite`` rebuilds
     it; ``include_failed``/``include_recovered`` admit those episodes; ``skip_bad`` skips
-    unreadable files (with a message) instead of stopping; ``fast_write`` writes each episode
-    with one ``save_episode`` call on a prebuilt buffer and skips LeRobot's image-embedding pass
-    (:mod:`conversions.lerobot_io`; the files are the same, tested)."""
+    unreadable files (with a message) instead of stopping; ``writer`` is ``direct``
+    (:class:`~conversions.dataset_writer.DatasetWriter`, ~20× faster) or ``lerobot``
+    (LeRobot's own ``add_frame`` + ``save_episode``); both write the same dataset (tested)."""
 
     root: Path
     repo_id: str = "local/g1_teleop"
@@ -63,11 +60,15 @@ class ConvertConfig:
     include_failed: bool = False
     include_recovered: bool = False
     skip_bad: bool = False
-    fast_write: bool = True
+    writer: str = "direct"
     progress: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "root", Path(self.root))
+        if self.writer not in WRITERS:
+            raise ValueError(
+                f"ConvertConfig.writer must be one of {', '.join(WRITERS)}, got {self.writer!r}"
+            )
         if self.append and self.overwrite:
             raise ValueError("ConvertConfig: append and overwrite exclude each other; pick one")
         parts = self.repo_id.split("/")
@@ -251,6 +252,47 @@ class _Lock:
                 pass
 
 
+class _LeRobotWriter:
+    """LeRobot's own writing API (``add_frame`` per frame, ``save_episode``, ``finalize``): the
+    reference the direct writer is checked against, and a fallback (``--writer lerobot``)."""
+
+    def __init__(self, ds) -> None:
+        self.ds = ds
+
+    @classmethod
+    def create(cls, root: Path, repo_id: str, fps: int, features: dict, robot_type: str):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        ds = LeRobotDataset.create(
+            repo_id,
+            fps=fps,
+            features=features,
+            root=root,
+            robot_type=robot_type,
+            use_videos=False,
+            video_backend=VIDEO_BACKEND,
+        )
+        return cls(ds)
+
+    @classmethod
+    def resume(cls, root: Path, repo_id: str):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        return cls(LeRobotDataset.resume(repo_id, root=root, video_backend=VIDEO_BACKEND))
+
+    def add_episode(self, frames: dict, task: str) -> None:
+        cols = list(frames.items())
+        n = next(iter(frames.values())).shape[0]
+        for i in range(n):
+            frame = {name: arr[i] for name, arr in cols}
+            frame["task"] = task
+            self.ds.add_frame(frame)
+        self.ds.save_episode()
+
+    def finalize(self) -> None:
+        self.ds.finalize()
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -336,7 +378,6 @@ def _convert_locked(
     say: Callable[[str], None],
     t_start: float,
 ) -> ConversionReport:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
     fps = config.resample.fps
@@ -372,7 +413,8 @@ def _convert_locked(
             f"{_read_info_json(root).get('total_episodes')}: it was edited by another tool; "
             "rebuild it with --overwrite"
         )
-    with quiet_lerobot(), skip_image_embedding(features, config.fast_write):
+    writer_cls = DatasetWriter if config.writer == "direct" else _LeRobotWriter
+    with quiet_lerobot():
         try:
             bar = tqdm(
                 files, desc="converting", unit="episode", disable=not config.progress, leave=False
@@ -399,7 +441,9 @@ def _convert_locked(
                             path, "its episode metadata names no task: not a record-session file?"
                         )
                     prompt = task_prompt(info.task)
-                    rec = read_episode(path, controller=False, logs=False, data=data, info=info)
+                    rec = read_episode(
+                        path, controller=False, logs=False, targets=False, data=data, info=info
+                    )
                     dyn, dyn_source = episode_dynamics(rec)
                     pieces = build_pieces(rec, config.resample, dyn)
                 except (RecordingError, ValueError) as e:
@@ -420,32 +464,11 @@ def _convert_locked(
                         shutil.rmtree(tmp)
                     if appending:
                         shutil.copytree(root, tmp, symlinks=True)
-                        ds = LeRobotDataset.resume(
-                            config.repo_id, root=tmp, video_backend=VIDEO_BACKEND
-                        )
+                        ds = writer_cls.resume(tmp, config.repo_id)
                     else:
-                        ds = LeRobotDataset.create(
-                            config.repo_id,
-                            fps=fps,
-                            features=features,
-                            root=tmp,
-                            robot_type=ROBOT_TYPE,
-                            use_videos=False,
-                            video_backend=VIDEO_BACKEND,
-                        )
+                        ds = writer_cls.create(tmp, config.repo_id, fps, features, ROBOT_TYPE)
                 for k, piece in enumerate(pieces.pieces):
-                    if config.fast_write:
-                        buf = episode_buffer(
-                            ds.meta.features, piece.frames, prompt, ds.meta.total_episodes, fps
-                        )
-                        ds.save_episode(episode_data=buf)
-                    else:
-                        cols = [(name, piece.frames[name]) for name in features]
-                        for i in range(piece.n_frames):
-                            frame = {name: arr[i] for name, arr in cols}
-                            frame["task"] = prompt
-                            ds.add_frame(frame)
-                        ds.save_episode()
+                    ds.add_episode({name: piece.frames[name] for name in features}, prompt)
                     added.append(
                         provenance_record(info, path, pieces, k, next_index, fps, dyn_source)
                     )

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import itertools
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -82,7 +81,7 @@ class TickArrays:
     state: np.ndarray  # (n, 28)
     task: np.ndarray  # (n, 6)
     env: np.ndarray  # (n, 16)
-    target: np.ndarray  # (n, 14)
+    target: np.ndarray | None  # (n, 14); None when read with targets=False
     hand: np.ndarray  # (n, 14)
     success: np.ndarray  # (n,) bool
     frames: np.ndarray  # (n,) controller frames consumed by the tick
@@ -160,6 +159,8 @@ class EpisodeInfo:
     episode: dict[str, str]
     summary: dict[str, str]
     recovery: dict[str, str] | None
+    mcap_summary: object | None = field(default=None, repr=False, compare=False)
+    """The file's ``mcap`` Summary (chunk index, channels), kept for reading its messages."""
 
     @property
     def control_dt(self) -> float:
@@ -256,21 +257,6 @@ def _json(text: str | None, default):
 
 
 # ----------------------------------------------------------------------------- decoding
-def _stack(msgs: Sequence, name: str, width: int, path: Path) -> np.ndarray:
-    """(n, width) float64 from the repeated field ``name`` of every message."""
-    bad = next((len(getattr(m, name)) for m in msgs if len(getattr(m, name)) != width), None)
-    if bad is not None:
-        raise RecordingError(
-            path, f"{name} has {bad} values in a tick where the contract needs {width}"
-        )
-    flat = np.fromiter(
-        itertools.chain.from_iterable(getattr(m, name) for m in msgs),
-        dtype=float,
-        count=len(msgs) * width,
-    )
-    return flat.reshape(len(msgs), width)
-
-
 def _poses(msgs: Sequence, name: str) -> np.ndarray:
     """(n, 14) from a repeated ``Pose`` field of two poses: position (3) + quaternion wxyz (4)."""
     out = np.empty((len(msgs), 14))
@@ -286,42 +272,124 @@ def _poses(msgs: Sequence, name: str) -> np.ndarray:
     return out
 
 
-def _ticks(msgs: list, path: Path) -> TickArrays:
-    msgs.sort(key=lambda m: m.tick)
-    tick = np.fromiter((m.tick for m in msgs), dtype=np.int64, count=len(msgs))
+def _pose_values(poses) -> Iterable[float]:
+    for pose in poses:
+        p, o = pose.position, pose.orientation
+        yield p.x
+        yield p.y
+        yield p.z
+        yield o.w
+        yield o.x
+        yield o.y
+        yield o.z
+
+
+_TICK_VECTORS = (
+    ("q", N_JOINTS),
+    ("qd", N_JOINTS),
+    ("tau", N_JOINTS),
+    ("q_command", N_JOINTS),
+    ("tau_ff", N_JOINTS),
+    ("engaged", 2),
+    ("grippers", 2),
+    ("held", 2),
+    ("observation_vr", VR_DIM),
+    ("observation_state", STATE_DIM),
+    ("observation_task", TASK_DIM),
+    ("observation_environment_state", ENV_STATE_DIM),
+)
+
+
+def _ticks(
+    items: list[tuple[v1.ControlTick, bytes]], path: Path, targets: bool = True
+) -> TickArrays:
+    """The ticks from (parsed message, its bytes) pairs (``targets``: decode the hand targets;
+    without, ``target`` is None).
+
+    The vectors come from one parse of all messages' bytes joined in tick order: protobuf
+    merges concatenated messages by appending their repeated fields, so ``q`` of the merged
+    message is every tick's 14 values in order, read into numpy in one pass (a third of the
+    time of reading them message by message). A vector of the wrong length changes the
+    merged count (unless another message's error cancels it exactly), and is then found and
+    reported with its tick."""
+    items.sort(key=lambda it: it[0].tick)
+    msgs = [m for m, _ in items]
+    n = len(msgs)
+    tick = np.fromiter((m.tick for m in msgs), dtype=np.int64, count=n)
     if tick.size > 1 and np.any(np.diff(tick) == 0):
         dup = int(tick[np.flatnonzero(np.diff(tick) == 0)[0]])
         raise RecordingError(path, f"tick {dup} appears twice in {TOPIC_TICK}")
+    merged = v1.ControlTick()
+    merged.ParseFromString(b"".join(raw for _, raw in items))
+    for name, width in _TICK_VECTORS:
+        if len(getattr(merged, name)) != n * width:
+            m = next((m for m in msgs if len(getattr(m, name)) != width), msgs[0])
+            raise RecordingError(
+                path,
+                f"{name} has {len(getattr(m, name))} values in tick {m.tick} where the contract "
+                f"needs {width}",
+            )
+
+    def vec(name: str, width: int, dtype=float) -> np.ndarray:
+        return np.fromiter(getattr(merged, name), dtype=dtype, count=n * width).reshape(n, width)
+
+    def poses(name: str) -> np.ndarray:
+        field_ = getattr(merged, name)
+        if len(field_) != 2 * n:
+            return _poses(msgs, name)  # a pose missing somewhere: NaN-padded rows
+        return np.fromiter(_pose_values(field_), dtype=float, count=n * 14).reshape(n, 14)
+
     j = N_JOINTS
-
-    def bools(name: str) -> np.ndarray:
-        return _stack(msgs, name, 2, path).astype(bool)
-
     return TickArrays(
         tick=tick,
-        sim_time=np.fromiter((m.sim_time for m in msgs), dtype=float, count=len(msgs)),
-        q=_stack(msgs, "q", j, path),
-        qd=_stack(msgs, "qd", j, path),
-        tau=_stack(msgs, "tau", j, path),
-        q_command=_stack(msgs, "q_command", j, path),
-        tau_ff=_stack(msgs, "tau_ff", j, path),
-        engaged=bools("engaged"),
-        grippers=_stack(msgs, "grippers", 2, path),
-        held=bools("held"),
-        vr=_stack(msgs, "observation_vr", VR_DIM, path),
-        state=_stack(msgs, "observation_state", STATE_DIM, path),
-        task=_stack(msgs, "observation_task", TASK_DIM, path),
-        env=_stack(msgs, "observation_environment_state", ENV_STATE_DIM, path),
-        target=_poses(msgs, "target"),
-        hand=_poses(msgs, "hand"),
-        success=np.fromiter((m.success for m in msgs), dtype=bool, count=len(msgs)),
-        frames=np.fromiter((m.frames for m in msgs), dtype=np.int64, count=len(msgs)),
+        sim_time=np.fromiter((m.sim_time for m in msgs), dtype=float, count=n),
+        q=vec("q", j),
+        qd=vec("qd", j),
+        tau=vec("tau", j),
+        q_command=vec("q_command", j),
+        tau_ff=vec("tau_ff", j),
+        engaged=vec("engaged", 2, bool),
+        grippers=vec("grippers", 2),
+        held=vec("held", 2, bool),
+        vr=vec("observation_vr", VR_DIM),
+        state=vec("observation_state", STATE_DIM),
+        task=vec("observation_task", TASK_DIM),
+        env=vec("observation_environment_state", ENV_STATE_DIM),
+        target=poses("target") if targets else None,
+        hand=poses("hand"),
+        success=np.fromiter((m.success for m in msgs), dtype=bool, count=n),
+        frames=np.fromiter((m.frames for m in msgs), dtype=np.int64, count=n),
     )
 
 
-def _wrench(msgs: list) -> WrenchArrays:
-    msgs.sort(key=lambda m: m.tick)
+def _wrench_values(palms) -> Iterable[float]:
+    for palm in palms:
+        f, t, p = palm.force, palm.torque, palm.point
+        yield f.x
+        yield f.y
+        yield f.z
+        yield t.x
+        yield t.y
+        yield t.z
+        yield p.x
+        yield p.y
+        yield p.z
+
+
+def _wrench(items: list[tuple[object, bytes]]) -> WrenchArrays:
+    """Wrenches from (parsed message, bytes) pairs; both palms of every tick come from one
+    merged parse (as in :func:`_ticks`) unless some message lacks a palm (then zeros)."""
+    items.sort(key=lambda it: it[0].tick)
+    msgs = [m for m, _ in items]
     n = len(msgs)
+    tick = np.fromiter((m.tick for m in msgs), dtype=np.int64, count=n)
+    merged = type(msgs[0])()
+    merged.ParseFromString(b"".join(raw for _, raw in items))
+    if len(merged.palms) == 2 * n:
+        v = np.fromiter(_wrench_values(merged.palms), dtype=float, count=18 * n).reshape(n, 2, 9)
+        w = v[:, :, :6].reshape(n, 12).copy()
+        pt = v[:, :, 6:].copy()
+        return WrenchArrays(tick=tick, wrench=w, point=pt)
     w = np.zeros((n, 12))
     pt = np.zeros((n, 2, 3))
     for i, m in enumerate(msgs):
@@ -329,7 +397,6 @@ def _wrench(msgs: list) -> WrenchArrays:
             f, t, p = palm.force, palm.torque, palm.point
             w[i, 6 * k : 6 * k + 6] = (f.x, f.y, f.z, t.x, t.y, t.z)
             pt[i, k] = (p.x, p.y, p.z)
-    tick = np.fromiter((m.tick for m in msgs), dtype=np.int64, count=n)
     return WrenchArrays(tick=tick, wrench=w, point=pt)
 
 
@@ -430,7 +497,9 @@ def read_info(
     path = Path(path)
     data = read_bytes(path) if data is None else data
     try:
-        meta = {m.name: dict(m.metadata) for m in make_reader(io.BytesIO(data)).iter_metadata()}
+        reader = make_reader(io.BytesIO(data))
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        file_summary = reader.get_summary()  # cached by the reader: no second parse
     except Exception as e:  # mcap raises many types; all mean a damaged file
         raise _damaged(path, e) from e
     session = meta.get(METADATA_SESSION, {})
@@ -447,6 +516,7 @@ def read_info(
         episode=meta.get(METADATA_EPISODE, {}),
         summary=meta.get(METADATA_SUMMARY, {}),
         recovery=meta.get(METADATA_RECOVERY),
+        mcap_summary=file_summary,
     )
 
 
@@ -456,11 +526,13 @@ def read_episode(
     controller: bool = True,
     tf: bool = False,
     logs: bool = True,
+    targets: bool = True,
     data: bytes | None = None,
     info: EpisodeInfo | None = None,
 ) -> EpisodeRecording:
     """Read ``path`` (a finished ``episode_*.mcap``). ``controller``/``tf``/``logs`` choose the
-    optional streams (ticks, wrenches, events and metadata are always read); ``data`` and
+    optional streams (ticks, wrenches, events and metadata are always read), ``targets``
+    whether the ticks' hand targets are decoded (the dataset does not use them); ``data`` and
     ``info`` skip reading the bytes or the metadata again."""
     path = Path(path)
     data = read_bytes(path) if data is None else data
@@ -474,7 +546,7 @@ def read_episode(
         topics += [TOPIC_LOG, TOPIC_SAFETY]
     by_topic: dict[str, list] = {t: [] for t in topics}
     try:
-        for msg in mcap_scan.iter_messages(data, topics):
+        for msg in mcap_scan.iter_messages(data, topics, info.mcap_summary):
             expected = TOPIC_SCHEMAS.get(msg.topic)
             if msg.schema != expected:
                 raise RecordingError(
@@ -485,6 +557,8 @@ def read_episode(
             m.ParseFromString(msg.data)
             if msg.topic == TOPIC_TF:
                 by_topic[TOPIC_TF].append((msg.publish_time, m))
+            elif msg.topic in (TOPIC_TICK, TOPIC_WRENCH):
+                by_topic[msg.topic].append((m, msg.data))
             else:
                 by_topic[msg.topic].append(m)
     except RecordingError:
@@ -495,7 +569,7 @@ def read_episode(
         raise RecordingError(path, f"no control ticks ({TOPIC_TICK}): nothing to convert")
     rec = EpisodeRecording(
         info=info,
-        ticks=_ticks(by_topic[TOPIC_TICK], path),
+        ticks=_ticks(by_topic[TOPIC_TICK], path, targets),
         wrench=_wrench(by_topic[TOPIC_WRENCH]) if by_topic[TOPIC_WRENCH] else None,
         controller=_controller(by_topic[TOPIC_CONTROLLER_INPUT]) if controller else None,
     )

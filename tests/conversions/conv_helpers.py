@@ -10,7 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -62,10 +62,14 @@ def rewrite_mcap(
     *,
     drop_ticks: Callable[[int], bool] | None = None,
     metadata: dict[str, dict[str, str]] | None = None,
+    edit: Callable[[str, bytes], bytes] | None = None,
+    message_index: bool = True,
 ) -> Path:
     """Copy the episode file ``src`` to ``dst`` (same records, re-chunked), leaving out every
     per-tick message of the ticks where ``drop_ticks(tick)`` is true (as the recorder does when
-    its queue is full) and updating the named metadata records with ``metadata``."""
+    its queue is full), replacing each message's bytes by ``edit(topic, data)``, updating the
+    named metadata records with ``metadata``, and without message indexes unless
+    ``message_index``."""
     metadata = metadata or {}
     with open(src, "rb") as f:
         reader = make_reader(f)
@@ -75,7 +79,8 @@ def rewrite_mcap(
         atts = list(reader.iter_attachments())
         msgs = list(reader.iter_messages(log_time_order=False))
     with open(dst, "wb") as out:
-        w = Writer(out, compression=CompressionType.ZSTD)
+        index = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
+        w = Writer(out, compression=CompressionType.ZSTD, index_types=index)
         w.start(profile=header.profile, library=header.library)
         sids = {
             sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
@@ -92,7 +97,8 @@ def rewrite_mcap(
             if drop_ticks is not None and channel.topic in TICK_TOPICS:
                 if drop_ticks(int(round(m.publish_time / CONTROL_PERIOD_NS))):
                     continue
-            w.add_message(cids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+            data = m.data if edit is None else edit(channel.topic, m.data)
+            w.add_message(cids[channel.id], m.log_time, data, m.publish_time, m.sequence)
         names = {n for n, _ in meta}
         for name, rec in meta:
             w.add_metadata(name, {**rec, **metadata.get(name, {})})
@@ -101,3 +107,18 @@ def rewrite_mcap(
                 w.add_metadata(name, rec)
         w.finish()
     return dst
+
+
+def assert_same_schema(a, b, what: str) -> None:
+    """Two Arrow tables have the same fields and the same ``huggingface`` features metadata
+    (its ``fingerprint``, a hash ``datasets`` keeps for its cache, is left out)."""
+    import json
+
+    assert a.schema.equals(b.schema, check_metadata=False), what
+
+    def features(t) -> dict:
+        meta = json.loads((t.schema.metadata or {}).get(b"huggingface", b"{}"))
+        meta.pop("fingerprint", None)
+        return meta
+
+    assert features(a) == features(b), what

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conv_helpers import REPO_ID, rewrite_mcap
+from conv_helpers import REPO_ID, assert_same_schema, rewrite_mcap
 
 from conversions.dataset import (
     PROVENANCE_FILE,
@@ -105,12 +105,38 @@ def test_rerunning_gives_the_same_dataset(dataset_root: Path, session, tmp_path:
     _same_dataset(dataset_root, again)
 
 
-def test_skipping_the_image_embedding_pass_writes_the_same_files(
+def test_the_direct_writer_writes_what_lerobots_own_api_writes(
     dataset_root: Path, session, tmp_path: Path
 ) -> None:
-    slow = tmp_path / "slow"
-    convert_sessions([session.folder], _config(slow, fast_write=False))
-    _same_dataset(dataset_root, slow)
+    """``writer="direct"`` (the default) against LeRobot's add_frame + save_episode on the same
+    recordings: the same data, episode rows, tasks, info and provenance; the dataset statistics
+    agree to 1e-9 (one weighted sum instead of LeRobot's running pairwise aggregate)."""
+    ref = tmp_path / "lerobot"
+    convert_sessions([session.folder], _config(ref, writer="lerobot"))
+    ta, tb = _tables(dataset_root), _tables(ref)
+    assert ta.keys() == tb.keys()
+    for k in ta:
+        if k.endswith(".parquet"):
+            assert_same_schema(ta[k], tb[k], k)
+            assert ta[k].equals(tb[k]), k
+        elif k.endswith("stats.json"):
+            sa, sb = json.loads(ta[k]), json.loads(tb[k])
+            assert sa.keys() == sb.keys()
+            for feat in sa:
+                assert sa[feat].keys() == sb[feat].keys()
+                for stat in sa[feat]:
+                    np.testing.assert_allclose(
+                        sa[feat][stat], sb[feat][stat], rtol=1e-9, atol=1e-12, err_msg=feat
+                    )
+        elif k.endswith(".json"):
+            assert json.loads(ta[k]) == json.loads(tb[k]), k
+        else:
+            assert ta[k] == tb[k], k
+
+
+def test_an_unknown_writer_is_refused_with_the_choices(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="writer must be one of direct, lerobot, got 'fast'"):
+        _config(tmp_path / "x", writer="fast")
 
 
 def test_append_adds_only_new_sessions(dataset_root: Path, session, tmp_path: Path) -> None:
@@ -247,23 +273,3 @@ def test_leftovers_of_a_killed_conversion_are_cleaned_up(
     assert not r.changed and r.total_episodes == 2  # restored, then nothing new to add
     assert any("restored" in m for m in messages) and any("removed" in m for m in messages)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
-
-
-def test_episode_buffer_checks_what_add_frame_would() -> None:
-    from lerobot.utils.constants import DEFAULT_FEATURES
-
-    from conversions.features import dataset_features
-    from conversions.lerobot_io import episode_buffer
-
-    feats = {**dataset_features(), **DEFAULT_FEATURES}  # as LeRobotDataset.meta.features
-    frames = {k: np.zeros((5, *ft["shape"]), np.float32) for k, ft in dataset_features().items()}
-    buf = episode_buffer(feats, frames, "t", 3, 50)
-    assert buf["size"] == 5 and buf["episode_index"] == 3 and buf["timestamp"][1] == 1 / 50
-    assert list(buf)[:2] == ["size", "task"] and list(buf)[2:] == list(feats)
-    bad = {**frames, OBS_STATE: np.zeros((5, 28), np.float64)}
-    with pytest.raises(ValueError, match="observation.state: got float64"):
-        episode_buffer(feats, bad, "t", 0, 50)
-    with pytest.raises(ValueError, match="same, non-zero number of frames"):
-        episode_buffer(feats, {**frames, ACTION: np.zeros((4, 28), np.float32)}, "t", 0, 50)
-    with pytest.raises(ValueError, match="lacks"):
-        episode_buffer(feats, {**frames, "extra": np.zeros((5, 1), np.float32)}, "t", 0, 50)

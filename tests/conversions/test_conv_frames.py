@@ -164,6 +164,84 @@ def test_the_fast_scan_gives_the_messages_mcap_gives(session) -> None:
     assert [(m.topic, m.data) for m in _fallback(data, topics)] == [(w[0], w[4]) for w in want]
 
 
+def test_a_file_without_message_indexes_gives_the_same_messages(session, tmp_path) -> None:
+    from conversions.mcap_scan import iter_messages, summary
+
+    topics = ["/teleop/tick", "/teleop/wrench", "/teleop/episode", "/tf"]
+    data = session.files[0].read_bytes()
+    bare = rewrite_mcap(session.files[0], tmp_path / "bare.mcap", message_index=False)
+    bare_data = bare.read_bytes()
+    assert all(not c.message_index_offsets for c in summary(bare_data).chunk_indexes)
+    got = [(m.topic, m.publish_time, m.data) for m in iter_messages(bare_data, topics)]
+    want = [(m.topic, m.publish_time, m.data) for m in iter_messages(data, topics)]
+    assert sorted(got) == sorted(want) and len(got) > 1000
+
+
+def test_merged_decoding_equals_decoding_each_message(session) -> None:
+    """read_episode decodes the tick and wrench vectors from one merged parse per topic; the
+    plain per-message decoding of the same file must give exactly the same arrays."""
+    import io
+
+    from mcap.reader import make_reader
+
+    from teleop_data.schemas import v1
+
+    rec = read_episode(session.files[0], controller=False, logs=False)
+    ticks, wrenches = [], []
+    with open(session.files[0], "rb") as f:
+        for _, channel, m in make_reader(io.BytesIO(f.read())).iter_messages(
+            topics=["/teleop/tick", "/teleop/wrench"], log_time_order=False
+        ):
+            cls = v1.ControlTick if channel.topic == "/teleop/tick" else v1.Wrench
+            msg = cls()
+            msg.ParseFromString(m.data)
+            (ticks if cls is v1.ControlTick else wrenches).append(msg)
+    ticks.sort(key=lambda m: m.tick)
+    wrenches.sort(key=lambda m: m.tick)
+    t = rec.ticks
+    np.testing.assert_array_equal(t.tick, [m.tick for m in ticks])
+    vectors = [
+        ("q", t.q),
+        ("tau_ff", t.tau_ff),
+        ("observation_state", t.state),
+        ("observation_environment_state", t.env),
+        ("grippers", t.grippers),
+    ]
+    for field, arr in vectors:
+        np.testing.assert_array_equal(arr, np.array([list(getattr(m, field)) for m in ticks]))
+    np.testing.assert_array_equal(t.engaged, np.array([list(m.engaged) for m in ticks], bool))
+
+    def pose_rows(ps):
+        return [v for p in ps for v in (p.position.x, p.position.y, p.position.z,
+                p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z)]  # fmt: skip
+
+    np.testing.assert_array_equal(t.hand, np.array([pose_rows(m.hand) for m in ticks]))
+    np.testing.assert_array_equal(t.target, np.array([pose_rows(m.target) for m in ticks]))
+    want_w = np.array([[v for p in m.palms for v in (p.force.x, p.force.y, p.force.z,
+                       p.torque.x, p.torque.y, p.torque.z)] for m in wrenches])  # fmt: skip
+    np.testing.assert_array_equal(rec.wrench.wrench, want_w)
+    without = read_episode(session.files[0], controller=False, logs=False, targets=False)
+    assert without.ticks.target is None
+    np.testing.assert_array_equal(without.ticks.hand, t.hand)
+
+
+def test_a_tick_vector_of_the_wrong_length_is_named_with_its_tick(session, tmp_path) -> None:
+    from teleop_data.schemas import v1
+
+    def edit(topic: str, data: bytes) -> bytes:
+        if topic != "/teleop/tick":
+            return data
+        m = v1.ControlTick()
+        m.ParseFromString(data)
+        if m.tick == 5:
+            del m.q[-1]
+        return m.SerializeToString()
+
+    bad = rewrite_mcap(session.files[0], tmp_path / "short.mcap", edit=edit)
+    with pytest.raises(RecordingError, match=r"q has 13 values in tick 5 where the contract"):
+        read_episode(bad, controller=False, logs=False)
+
+
 def test_recorded_dynamics_are_used_when_present(session, tmp_path) -> None:
     import json
 
