@@ -1,9 +1,11 @@
 """teleop_lstm benchmarks, written to docs/benchmarks.md (section ``policy``).
 
 1. ``select_action`` rate on one pinned core and one torch thread, at the default size and a
-   smaller one: median over ``--calls`` calls after warm-up; beside it, the batch-1 GEMVs of the
-   model's weight matrices alone (the memory-bandwidth floor) and the full
-   ``PolicyController.act`` (observation → preprocessor → select_action → postprocessor).
+   smaller one, for each ``inference_dtype`` (fp32 and int8, same model, same run): median over
+   ``--calls`` calls after warm-up; beside it, the batch-1 GEMVs of the model's fp32 weight
+   matrices alone (the fp32 memory-bandwidth floor), the full ``PolicyController.act``
+   (observation → preprocessor → select_action → postprocessor), and the deviation of the int8
+   actions from the fp32 ones over a closed-loop window.
 2. BC training samples/s on CPU at the default size: forward + backward + AdamW on windows from
    a LeRobotDataset (synthetic, contract features) through the preprocessor, with and without the
    DataLoader's time.
@@ -24,6 +26,7 @@ import torch
 
 from benchmarks.common import machine, pin_one_core, write_section
 
+TARGET_HZ = 2000
 SMALL = {
     "vr_dims": [128, 128],
     "proprio_dims": [256, 128],
@@ -70,20 +73,33 @@ def _median_s(fn, calls: int, warmup: int) -> float:
     return float(np.median(ts))
 
 
-def bench_select_action(cfg, calls: int, warmup: int) -> dict:
-    """select_action median (µs, Hz) and the weights-only GEMV floor (µs) for one config."""
+def _frames(n: int, seed: int = 0) -> list[dict]:
+    """``n`` batch-1 frames of policy inputs: unit quaternions, normalised-looking state."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(n):
+        vr = torch.randn(1, 2, 7, generator=g)
+        vr[..., :3] *= 0.1
+        vr[..., 3:] /= vr[..., 3:].norm(dim=-1, keepdim=True)
+        out.append(
+            {
+                "observation.vr": vr.reshape(1, 14),
+                "observation.state": torch.randn(1, 28, generator=g),
+                "observation.task": torch.rand(1, 6, generator=g),
+            }
+        )
+    return out
+
+
+def bench_select_action(cfg, calls: int, warmup: int, window: int) -> dict:
+    """For one config: select_action median (µs, Hz) per inference dtype, the fp32
+    weights-only GEMV floor (µs), and the int8 − fp32 action deviation over a closed-loop
+    window of ``window`` frames (max and mean |Δ| relative to the std of the fp32 actions)."""
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 
     torch.manual_seed(0)
     policy = TeleopLSTMPolicy(cfg).eval()
-    g = torch.Generator().manual_seed(0)
-    vr = torch.randn(1, 2, 7, generator=g)
-    vr[..., 3:] /= vr[..., 3:].norm(dim=-1, keepdim=True)
-    batch = {
-        "observation.vr": vr.reshape(1, 14),
-        "observation.state": torch.randn(1, 28, generator=g),
-        "observation.task": torch.rand(1, 6, generator=g),
-    }
+    batch = _frames(1)[0]
     mats = [p.detach() for n, p in policy.named_parameters() if p.ndim == 2]
     xs = [torch.randn(1, m.shape[1]) for m in mats]
 
@@ -91,26 +107,38 @@ def bench_select_action(cfg, calls: int, warmup: int) -> dict:
         for m, x in zip(mats, xs, strict=True):
             torch.mm(x, m.t())
 
+    out: dict = {}
+    frames = _frames(window, seed=1)
     with torch.inference_mode():
-        policy.reset()
-        sa = _median_s(lambda: policy.select_action(batch), calls, warmup)
+        for dtype in ("float32", "int8"):
+            policy.config.inference_dtype = dtype
+            policy.reset()
+            s = _median_s(lambda: policy.select_action(batch), calls, warmup)
+            out[f"{dtype}_us"], out[f"{dtype}_hz"] = s * 1e6, 1.0 / s
+            policy.reset()
+            out[f"{dtype}_actions"] = torch.cat([policy.select_action(f) for f in frames])
         floor = _median_s(gemvs, calls, warmup)
-    n = sum(p.numel() for p in policy.parameters())
-    return {
-        "params": n,
-        "weights_mb": 4 * sum(m.numel() for m in mats) / 1e6,
-        "select_us": sa * 1e6,
-        "select_hz": 1.0 / sa,
-        "floor_us": floor * 1e6,
-    }
+    ref, q = out.pop("float32_actions"), out.pop("int8_actions")
+    std = ref.std().item()
+    dev = (q - ref).abs()
+    out.update(
+        params=sum(p.numel() for p in policy.parameters()),
+        float32_mb=4 * sum(m.numel() for m in mats) / 1e6,
+        int8_mb=policy._int8.weight_bytes / 1e6,
+        floor_us=floor * 1e6,
+        dev_max=dev.max().item() / std,
+        dev_mean=dev.mean().item() / std,
+        action_std=std,
+    )
+    return out
 
 
-def bench_controller(ckpt: Path, calls: int, warmup: int) -> dict:
+def bench_controller(ckpt: Path, calls: int, warmup: int, inference_dtype: str) -> dict:
     """PolicyController.act median (µs, Hz) on a contract Observation."""
     from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
     from teleop_data.controllers import PolicyController
 
-    ctrl = PolicyController(ckpt)
+    ctrl = PolicyController(ckpt, inference_dtype=inference_dtype)
     q0 = np.zeros(14)
     ctrl.reset(q0)
     obs = Observation(
@@ -174,6 +202,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=2000)
     ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--window", type=int, default=200, help="frames of the int8 deviation check")
     ap.add_argument("--train-steps", type=int, default=10)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--no-write", action="store_true", help="print only")
@@ -188,8 +217,8 @@ def main() -> None:
     cpu = pin_one_core()
     torch.set_num_threads(1)
     rows = {
-        "default": bench_select_action(_config(), args.calls, args.warmup),
-        "small": bench_select_action(_config(**SMALL), args.calls, args.warmup),
+        "default": bench_select_action(_config(), args.calls, args.warmup, args.window),
+        "small": bench_select_action(_config(**SMALL), args.calls, args.warmup, args.window),
     }
     with tempfile.TemporaryDirectory() as tmp:
         repo_id = "local/bench_g1_teleop"
@@ -201,7 +230,10 @@ def main() -> None:
         TeleopLSTMPolicy(cfg).save_pretrained(ckpt)
         for p in make_pre_post_processors(cfg, dataset_stats=meta.stats):
             p.save_pretrained(ckpt)
-        ctrl = bench_controller(ckpt, args.calls, args.warmup)
+        ctrl = {
+            dtype: bench_controller(ckpt, args.calls, args.warmup, dtype)
+            for dtype in ("float32", "int8")
+        }
         os.sched_setaffinity(0, all_cpus)
         torch.set_num_threads(len(all_cpus))
         train = bench_training(root, repo_id, meta, args.batch_size, args.train_steps)
@@ -209,52 +241,67 @@ def main() -> None:
     if args.no_write:
         return
 
-    d, s = rows["default"], rows["small"]
-    verdict = (
-        "met" if d["select_hz"] >= 2000 else f"missed on this machine ({d['select_hz']:.0f} Hz)"
-    )
-    mb, floor_us = d["weights_mb"], d["floor_us"]
+    d = rows["default"]
+
+    def verdict(hz: float) -> str:
+        return "met" if hz >= TARGET_HZ else "missed"
+
     reading = (
-        f"Reading: the 2,000 Hz target is {verdict}; the floor column says where the time goes. "
-        f"At batch 1 every call streams all {mb:.1f} MB of fp32 weights once (L3 cache here: "
-        f"{_l3_cache()}), and the weight GEMVs alone take {floor_us:.0f} µs, so no fp32 "
-        f"implementation of the default model exceeds ~{1e6 / floor_us:.0f} Hz on this CPU; the "
-        "rest is per-op dispatch of a few dozen small ops. The single-step path already avoids "
-        "`nn.LSTM` (its oneDNN path costs milliseconds per single step on CPU) and the "
-        "module-call machinery; the small size shows the trade-off. `PolicyController.act` adds "
-        "LeRobot's processor pipelines (dict and transition conversions). A 50 Hz control loop "
-        "has 20,000 µs per tick, so rollout is not the bottleneck."
+        f"Reading: at the default size the {TARGET_HZ:,} Hz target is "
+        f"{verdict(d['float32_hz'])} by fp32 ({d['float32_hz']:.0f} Hz) and "
+        f"{verdict(d['int8_hz'])} by int8 ({d['int8_hz']:.0f} Hz). At batch 1 each fp32 call "
+        f"streams all {d['float32_mb']:.1f} MB of weights (L3 cache here: {_l3_cache()}); the "
+        f"fp32 weight GEMVs alone take {d['floor_us']:.0f} µs, so no fp32 implementation of the "
+        f"default model exceeds ~{1e6 / d['floor_us']:.0f} Hz on this CPU, and the fp32 path "
+        "adds per-op dispatch of a few dozen small ops. The int8 path (`inference_dtype: int8`, "
+        "CPU only) quantises the fp32 weights at the first call (checkpoints stay fp32) to "
+        f"{d['int8_mb']:.1f} MB and runs the whole frame in one compiled C call with int8 × int8 "
+        "dot products (weights per row, activations per call; the encoders' first layers stay "
+        "fp32). Its actions differ from fp32 by at most "
+        f"{d['dev_max']:.3f} (mean {d['dev_mean']:.4f}) of the fp32 action std over a "
+        f"{args.window}-frame closed-loop window of the seeded, untrained model. "
+        "`PolicyController.act` adds LeRobot's processor pipelines (dict and transition "
+        "conversions). A 50 Hz control loop has 20,000 µs per tick, so rollout is not the "
+        "bottleneck either way."
     )
+    infer_rows = []
+    for size, label in (("default", "default"), ("small", "small (LSTM 256, trunk 256/128)")):
+        r = rows[size]
+        for dtype in ("float32", "int8"):
+            act = ctrl[dtype] if size == "default" else None
+            dev = (
+                "0 (reference)"
+                if dtype == "float32"
+                else f"{r['dev_max']:.3f} / {r['dev_mean']:.4f}"
+            )
+            infer_rows.append(
+                [
+                    label,
+                    dtype,
+                    f"{r['params']:,}",
+                    f"{r[dtype + '_mb']:.1f}",
+                    f"{r[dtype + '_us']:.0f}",
+                    f"{r[dtype + '_hz']:.0f}",
+                    verdict(r[dtype + "_hz"]) if size == "default" else "–",
+                    f"{r['floor_us']:.0f}" if dtype == "float32" else "–",
+                    dev,
+                    f"{act['act_us']:.0f} ({act['act_hz']:.0f})" if act else "–",
+                ]
+            )
     infer_table = _table(
         [
             "size",
+            "inference_dtype",
             "parameters",
             "weights MB",
             "select_action µs",
             "select_action Hz",
-            "weights-only GEMV µs",
+            f"≥ {TARGET_HZ:,} Hz",
+            "fp32 weights-only GEMV µs",
+            "int8 − fp32: max / mean abs Δ ÷ action std",
             "PolicyController.act µs (Hz)",
         ],
-        [
-            [
-                "default",
-                f"{d['params']:,}",
-                f"{d['weights_mb']:.1f}",
-                f"{d['select_us']:.0f}",
-                f"{d['select_hz']:.0f}",
-                f"{d['floor_us']:.0f}",
-                f"{ctrl['act_us']:.0f} ({ctrl['act_hz']:.0f})",
-            ],
-            [
-                "small (LSTM 256, trunk 256/128)",
-                f"{s['params']:,}",
-                f"{s['weights_mb']:.1f}",
-                f"{s['select_us']:.0f}",
-                f"{s['select_hz']:.0f}",
-                f"{s['floor_us']:.0f}",
-                "–",
-            ],
-        ],
+        infer_rows,
     )
     train_table = _table(
         [
@@ -275,14 +322,17 @@ def main() -> None:
     body = f"""## Policy: teleop_lstm inference rate and BC training throughput
 
 Machine: {machine()}; PyTorch {torch.__version__}. Inference pinned to CPU {cpu}, one torch thread;
-training unpinned on {train["threads"]} threads. Command: `python benchmarks/bench_policy.py
---calls {args.calls} --train-steps {args.train_steps} --batch-size {args.batch_size}`.
+training on {train["threads"]} torch thread(s), one per CPU the process may use. Command:
+`python benchmarks/bench_policy.py --calls {args.calls} --window {args.window} --train-steps
+{args.train_steps} --batch-size {args.batch_size}`.
 
-`select_action` at batch 1 (median of {args.calls} calls after {args.warmup} warm-up calls), beside
-the batch-1 matrix-vector products of the model's weight matrices alone, measured in the same run
-(the floor set by streaming the weights from memory), and the whole `PolicyController.act` of a
-`policy:PATH` rollout (numpy observation → preprocessor → `select_action` → postprocessor →
-numpy). Targets: ≥ 2,000 Hz for `select_action` at the default size; the paper reports > 500 Hz.
+`select_action` at batch 1 (median of {args.calls} calls after {args.warmup} warm-up calls) for
+each `inference_dtype` on the same seeded model, beside the batch-1 matrix-vector products of the
+model's fp32 weight matrices alone, measured in the same run (the floor set by streaming the fp32
+weights from memory), the deviation of the int8 actions from the fp32 ones over a
+{args.window}-frame closed-loop window, and the whole `PolicyController.act` of a `policy:PATH`
+rollout (numpy observation → preprocessor → `select_action` → postprocessor → numpy). Targets:
+≥ 2,000 Hz for `select_action` at the default size; the paper reports > 500 Hz.
 
 {infer_table}
 

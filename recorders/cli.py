@@ -72,8 +72,8 @@ def build_record_parser() -> argparse.ArgumentParser:
         "--controller",
         default="ik",
         metavar="SPEC",
-        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder, once the policy "
-        "plugin lands); default: ik",
+        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder; append @int8 "
+        "for teleop_lstm's quantised CPU fast path); default: ik",
     )
     p.add_argument(
         "--input",

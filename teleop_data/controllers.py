@@ -17,7 +17,24 @@ from teleop_data.contract import OBS_STATE, OBS_TASK, OBS_VR, Observation, split
 from teleop_data.ik import ArmIK, IKConfig
 from teleop_data.robot import GRIPPER_OPEN_M, RobotIndex, build_robot_spec
 
-CONTROLLERS: tuple[str, ...] = ("ik", "ik_gravity", "policy:PATH")
+CONTROLLERS: tuple[str, ...] = ("ik", "ik_gravity", "policy:PATH[@int8]")
+POLICY_DTYPES: tuple[str, ...] = ("float32", "int8")
+"""Suffixes of ``policy:PATH@DTYPE``: the policy's ``inference_dtype`` for this run."""
+
+
+def split_policy_spec(spec: str) -> tuple[str, str | None]:
+    """``policy:PATH[@DTYPE]`` → (PATH, DTYPE or None). Raises ValueError for an empty path."""
+    path = spec.removeprefix("policy:")
+    dtype = None
+    head, sep, tail = path.rpartition("@")
+    if sep and tail in POLICY_DTYPES:
+        path, dtype = head, tail
+    if not path:
+        raise ValueError(
+            "policy controller needs a path: policy:PATH/TO/pretrained_model "
+            f"(optionally @{'|@'.join(POLICY_DTYPES)})"
+        )
+    return path, dtype
 
 
 class Controller(Protocol):
@@ -81,7 +98,8 @@ class IKController:
 
 
 def make_controller(spec: str) -> Controller:
-    """``ik``, ``ik_gravity`` or ``policy:PATH`` (a LeRobot ``pretrained_model`` folder).
+    """``ik``, ``ik_gravity`` or ``policy:PATH`` (a LeRobot ``pretrained_model`` folder;
+    ``policy:PATH@int8`` / ``@float32`` sets the policy's ``inference_dtype`` for this run).
 
     Raises ValueError naming the valid choices for anything else.
     """
@@ -90,10 +108,8 @@ def make_controller(spec: str) -> Controller:
     if spec == "ik_gravity":
         return IKController(True)
     if spec.startswith("policy:"):
-        path = spec.removeprefix("policy:")
-        if not path:
-            raise ValueError("policy controller needs a path: policy:PATH/TO/pretrained_model")
-        return load_policy_controller(path)
+        path, dtype = split_policy_spec(spec)
+        return load_policy_controller(path, inference_dtype=dtype)
     raise ValueError(f"unknown controller {spec!r}; valid: {', '.join(CONTROLLERS)}")
 
 
@@ -110,6 +126,11 @@ class PolicyController:
     :meth:`sync`), as the Controller protocol asks: the policy sees only whether *any* arm is
     engaged. The policy still runs every tick so its state follows the episode. Rollout uses one
     torch thread (``torch.set_num_threads(num_threads)``, process-wide).
+
+    ``inference_dtype`` overrides the checkpoint's ``config.inference_dtype`` for policies that
+    have one (teleop_lstm: ``"float32"`` or ``"int8"``, the quantised CPU fast path); None keeps
+    the saved value, which is what ``policy:PATH`` specs use (set it in the folder's
+    config.json, or train with ``--policy.inference_dtype=int8``).
     """
 
     PRETRAINED_FILES: tuple[str, ...] = (
@@ -138,7 +159,13 @@ class PolicyController:
             )
         return folder
 
-    def __init__(self, path: str | Path, device: str = "cpu", num_threads: int = 1) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        device: str = "cpu",
+        num_threads: int = 1,
+        inference_dtype: str | None = None,
+    ) -> None:
         folder = self.check_folder(path)
         import torch
         from lerobot.configs.policies import PreTrainedConfig
@@ -155,6 +182,14 @@ class PolicyController:
                 "LeRobot plugin (for teleop_lstm: lerobot_policy_teleop_lstm) installed?"
             ) from e
         config.device = device
+        if inference_dtype is not None:
+            if not hasattr(config, "inference_dtype"):
+                raise ValueError(
+                    f"policy:{path}: a {config.type} policy has no inference_dtype option; "
+                    "leave inference_dtype unset"
+                )
+            config.inference_dtype = inference_dtype
+            config.__post_init__()  # validates the value (and says which are valid)
         self.config = config
         self.policy = get_policy_class(config.type).from_pretrained(
             folder, config=config, strict=True
@@ -193,7 +228,7 @@ class PolicyController:
         self._hold = np.array(q_command, dtype=float)
 
 
-def load_policy_controller(path: str) -> Controller:
+def load_policy_controller(path: str, inference_dtype: str | None = None) -> Controller:
     """Load a LeRobot policy checkpoint (a ``pretrained_model`` folder) as a controller, through
     LeRobot's factory, so the core never imports ``policies/``."""
-    return PolicyController(path)
+    return PolicyController(path, inference_dtype=inference_dtype)

@@ -52,9 +52,13 @@ def controller_spec_error(controller: object) -> str | None:
     if controller in ("ik", "ik_gravity"):
         return None
     if controller.startswith("policy:"):
-        if controller.removeprefix("policy:"):
-            return None
-        return "policy controller needs a path: policy:PATH/TO/pretrained_model"
+        from teleop_data.controllers import split_policy_spec
+
+        try:
+            split_policy_spec(controller)
+        except ValueError as e:
+            return str(e)
+        return None
     from teleop_data.controllers import CONTROLLERS  # lazy: it loads MuJoCo and mink
 
     return f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}"

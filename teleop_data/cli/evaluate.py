@@ -55,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--controller",
         default="ik",
         metavar="SPEC",
-        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder); default: ik",
+        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder; append @int8 "
+        "for teleop_lstm's quantised CPU fast path); default: ik",
     )
     p.add_argument(
         "--task",

@@ -91,3 +91,16 @@ def test_evaluate_cell_with_a_policy(tiny_checkpoint: Path) -> None:
     cell = run_cell(f"policy:{tiny_checkpoint}", "door", 0.0, 1, 0)
     assert cell["controller"] == f"policy:{tiny_checkpoint}"
     assert cell["episodes"] == 1
+
+
+def test_a_dtype_suffix_sets_the_inference_dtype(tiny_checkpoint: Path) -> None:
+    from teleop_data.controllers import split_policy_spec
+    from teleop_data.evaluation import controller_spec_error
+
+    assert split_policy_spec(f"policy:{tiny_checkpoint}@int8") == (str(tiny_checkpoint), "int8")
+    assert split_policy_spec("policy:a@b/model") == ("a@b/model", None)  # not a dtype: a path
+    assert controller_spec_error("policy:@int8") is not None
+    assert controller_spec_error(f"policy:{tiny_checkpoint}@float32") is None
+    assert make_controller(f"policy:{tiny_checkpoint}").config.inference_dtype == "float32"
+    fast = make_controller(f"policy:{tiny_checkpoint}@int8")
+    assert fast.config.inference_dtype == "int8"

@@ -169,7 +169,11 @@ def test_eval_config_rejects(kwargs: dict, match: str) -> None:
 
 
 def test_controller_names_match_make_controller() -> None:
-    assert CONTROLLERS == ("ik", "ik_gravity", "policy:PATH")
+    from teleop_data.controllers import make_controller
+
+    assert CONTROLLERS == ("ik", "ik_gravity", "policy:PATH[@int8]")
+    with pytest.raises(ValueError, match=r"valid: ik, ik_gravity, policy:PATH\[@int8\]"):
+        make_controller("mpc")
 
 
 def test_nan_to_none() -> None:
@@ -196,7 +200,10 @@ def test_cli_unknown_task() -> None:
 
 def test_cli_unknown_controller() -> None:
     line = assert_one_line_error(run_cli("--controller", "mpc", "--task", "door"), 2)
-    assert line == "evaluate: error: unknown controller 'mpc'; valid: ik, ik_gravity, policy:PATH"
+    assert (
+        line
+        == "evaluate: error: unknown controller 'mpc'; valid: ik, ik_gravity, policy:PATH[@int8]"
+    )
 
 
 @pytest.mark.parametrize("args", [("--episodes", "-3"), ("--force", "0", "heavy")])

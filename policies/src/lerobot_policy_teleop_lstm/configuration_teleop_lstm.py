@@ -31,6 +31,7 @@ from teleop_data.contract import (
 )
 
 ACTIVATIONS: tuple[str, ...] = ("elu", "relu", "silu", "tanh", "gelu")
+INFERENCE_DTYPES: tuple[str, ...] = ("float32", "int8")
 NORMALISED_MODES: tuple[NormalizationMode, ...] = (
     NormalizationMode.MEAN_STD,
     NormalizationMode.MIN_MAX,
@@ -72,6 +73,13 @@ class TeleopLSTMConfig(PreTrainedConfig):
     - ``trunk_dims``: the paper's hidden layers of 512 and 256 over the concatenated encodings.
     - ``lstm_hidden`` × ``lstm_layers``: the recurrent core; ``head_dims``: MLP to the 28 outputs.
 
+    ``inference_dtype`` picks the arithmetic of ``select_action`` / ``predict_action_chunk``
+    (training and the sequence forward are always fp32): ``"float32"`` (default; equal to the
+    sequence forward within 1e-5) or ``"int8"``, a CPU-only path for rollout at batch 1 that
+    quantises the fp32 weights at the first call (checkpoints stay fp32) and runs each frame in
+    one compiled C call (:mod:`.int8_kernel`; needs a C compiler on first use). Its actions
+    deviate from fp32 by a few percent of the action std (tested); see docs/benchmarks.md.
+
     Normalisation (through the processors, from dataset statistics): ``observation.state`` and
     ``action`` with ``normalization_mapping`` (MEAN_STD or MIN_MAX), their scales floored at
     ``min_std`` (units of the feature) so a joint or torque that never moved in the data (τ_ff of
@@ -96,6 +104,9 @@ class TeleopLSTMConfig(PreTrainedConfig):
     activation: str = "elu"
     layer_norm: bool = True
     vr_delta_scale: float = 50.0  # 1/s: per-frame target changes → m/s and rad/s at 50 Hz
+
+    # Rollout arithmetic of select_action: "float32" or "int8" (see the class docstring).
+    inference_dtype: str = "float32"
 
     # Gaussian head for PPO (normalised action units); BC trains only the mean.
     log_std_init: float = math.log(0.05)
@@ -141,6 +152,11 @@ class TeleopLSTMConfig(PreTrainedConfig):
             raise ValueError(
                 f"TeleopLSTMConfig.activation must be one of {', '.join(ACTIVATIONS)}, "
                 f"got {self.activation!r}"
+            )
+        if self.inference_dtype not in INFERENCE_DTYPES:
+            raise ValueError(
+                f"TeleopLSTMConfig.inference_dtype must be one of {', '.join(INFERENCE_DTYPES)}, "
+                f"got {self.inference_dtype!r}"
             )
         for name in ("vr_delta_scale", "min_std", "optimizer_lr", "scheduler_decay_lr"):
             v = getattr(self, name)

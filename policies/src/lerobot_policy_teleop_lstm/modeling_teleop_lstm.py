@@ -29,7 +29,7 @@ loss (their history and LSTM state are truncated).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -38,6 +38,9 @@ from torch import Tensor, nn
 from teleop_data.contract import ACTION, ACTION_DIM, OBS_STATE, OBS_TASK, OBS_VR, TASK_DIM
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
+
+if TYPE_CHECKING:
+    from .int8_kernel import Int8Step
 
 N_JOINTS = ACTION_DIM // 2
 FRAME_DIM = 2 * N_JOINTS + ACTION_DIM  # q, q̇ (normalised state) and the previous action
@@ -182,6 +185,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         self.register_buffer("_vr_lin", lin, persistent=False)
         self.register_buffer("_vr_quad", quad, persistent=False)
         self._carry: Carry | None = None
+        self._int8: Int8Step | None = None  # built at the first int8 select_action
 
     # ---------------------------------------------------------------- LeRobot API
     def get_optim_params(self):
@@ -190,6 +194,18 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Forget the recurrent state and history: call at every episode start."""
         self._carry = None
+
+    def train(self, mode: bool = True) -> TeleopLSTMPolicy:
+        self._int8 = None  # weights may change in training: requantise at the next call
+        return super().train(mode)
+
+    def _apply(self, fn, recurse: bool = True):  # .to(), .float(), …: requantise
+        self._int8 = None
+        return super()._apply(fn, recurse)
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        self._int8 = None  # assign=True replaces the parameter objects
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -319,7 +335,8 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
     def _step(self, batch: dict[str, Tensor], carry: Carry | None) -> tuple[Tensor, Carry]:
         """One frame of (B, D) inputs from ``carry``: the same computation as
         :meth:`sequence_mean` with T = 1, with the LSTM cell written out (nn.LSTM's oneDNN path
-        costs milliseconds per single step on CPU)."""
+        costs milliseconds per single step on CPU); with ``inference_dtype="int8"``, the
+        quantised copy of :mod:`.int8_kernel`."""
         vr, state, task = batch[OBS_VR], batch[OBS_STATE], batch[OBS_TASK]
         if state.ndim != 2:
             raise ValueError(
@@ -332,6 +349,8 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
                 f"teleop_lstm.select_action: batch size changed from {carry.last_action.shape[0]} "
                 f"to {b} without reset()"
             )
+        if self.config.inference_dtype == "int8":
+            return self._step_int8(vr, state, task, carry)
         h = self.config.history
         if carry is None:
             prev = state.new_zeros(b, ACTION_DIM)
@@ -358,6 +377,24 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             hn, cn = torch.stack(h_out), torch.stack(c_out)
         new = Carry(ext[:, 1:], vr, hn, cn, mean)
         return mean, new
+
+    def _step_int8(
+        self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
+    ) -> tuple[Tensor, Carry]:
+        """:meth:`_step` on the int8 copy, (re)built from the fp32 parameters when missing or
+        stale."""
+        if self._int8 is None or self._int8.stale():
+            from .int8_kernel import Int8Step
+
+            if self.log_std.device.type != "cpu":
+                raise ValueError(
+                    "teleop_lstm inference_dtype='int8' runs on CPU; the policy is on "
+                    f"{self.log_std.device}: move it with .to('cpu') or use "
+                    "inference_dtype='float32'"
+                )
+            self._int8 = Int8Step(self)
+        mean, (hist, hn, cn, last) = self._int8(vr, state, task, carry)
+        return mean, Carry(hist, vr, hn, cn, last)
 
     # ---------------------------------------------------------------- Gaussian head (PPO)
     @property

@@ -1,0 +1,113 @@
+"""``inference_dtype="int8"``: the quantised select_action path against the fp32 one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lerobot_policy_teleop_lstm.int8_kernel import dequantize_rows, quantize_rows
+from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+from policy_helpers import make_config, random_frames
+
+REL_MAX = 0.10
+"""Tolerance: max |int8 − fp32| over every action of the window, relative to the std of the fp32
+actions (seeded random init; measured 0.02–0.06 on the configurations below)."""
+REL_MEAN = 0.02
+"""Tolerance: mean |int8 − fp32| relative to the same std (measured 0.005–0.012)."""
+
+
+def rollout(policy: TeleopLSTMPolicy, frames: list[dict], dtype: str) -> torch.Tensor:
+    """select_action from reset() over ``frames`` with ``dtype`` → (B, T, 28)."""
+    policy.config.inference_dtype = dtype
+    policy.reset()
+    with torch.inference_mode():
+        return torch.stack([policy.select_action(f) for f in frames], dim=1)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"tiny": False},
+        {"tiny": True},
+        {"tiny": True, "lstm_layers": 2, "activation": "gelu"},
+        {"tiny": True, "history": 1, "activation": "silu"},
+    ],
+    ids=["default", "tiny", "2-layer-gelu", "history1-silu"],
+)
+def test_int8_actions_match_fp32_within_tolerance(kw: dict) -> None:
+    torch.manual_seed(0)
+    policy = TeleopLSTMPolicy(make_config(**kw)).eval()
+    frames = random_frames(40, batch=2, seed=1)
+    ref = rollout(policy, frames, "float32")
+    q = rollout(policy, frames, "int8")
+    assert q.shape == ref.shape and q.dtype == torch.float32
+    std = ref.std().item()
+    dev = (q - ref).abs()
+    assert dev.max().item() <= REL_MAX * std, (dev.max().item(), std)
+    assert dev.mean().item() <= REL_MEAN * std, (dev.mean().item(), std)
+
+
+def test_int8_keeps_the_select_action_semantics() -> None:
+    torch.manual_seed(0)
+    policy = TeleopLSTMPolicy(make_config(inference_dtype="int8")).eval()
+    frames = random_frames(6, seed=2)
+    first = rollout(policy, frames, "int8")
+    assert policy.carry is not None and policy.carry.h.shape == (1, 2, 24)
+    again = rollout(policy, frames, "int8")
+    assert torch.equal(first, again)  # reset() forgets the state: same episode, same actions
+    c = policy.carry
+    chunk = policy.predict_action_chunk(frames[0])
+    assert chunk.shape == (2, 1, 28) and policy.carry is c
+    with pytest.raises(ValueError, match="batch size"):
+        policy.select_action(random_frames(1, batch=3)[0])
+    # The carry is the fp32 path's: switching dtype mid-episode continues the same state.
+    policy.reset()
+    with torch.inference_mode():
+        policy.select_action(frames[0])
+        policy.config.inference_dtype = "float32"
+        mixed = policy.select_action(frames[1])
+    assert (mixed - first[:, 1]).abs().max().item() <= REL_MAX * first.std().item()
+
+
+def test_weights_are_requantised_when_they_change() -> None:
+    torch.manual_seed(0)
+    policy = TeleopLSTMPolicy(make_config(inference_dtype="int8")).eval()
+    frames = random_frames(3, seed=3)
+    before = rollout(policy, frames, "int8")
+    with torch.no_grad():
+        policy.head[1].bias.add_(1.0)  # in place: the copy is stale
+    after = rollout(policy, frames, "int8")
+    assert (after - before - 1.0).abs().max().item() < 0.05
+    policy.load_state_dict({k: v.clone() for k, v in policy.state_dict().items()}, assign=True)
+    assert policy._int8 is None
+
+
+def test_quantize_rows_round_trip_error_is_half_a_step() -> None:
+    g = torch.Generator().manual_seed(0)
+    w = torch.randn(37, 70, generator=g)
+    w[3] = 0.0  # an all-zero row keeps a finite scale
+    q, s = quantize_rows(w)
+    assert q.shape == (40, 96) and q.dtype == np.int8 and np.abs(q).max() <= 127
+    assert not q[37:].any() and not q[:, 70:].any()  # padding is zero
+    err = (dequantize_rows(q, s, 70) - w).abs()
+    assert (err <= torch.from_numpy(s)[:, None] / 2 + 1e-7).all()
+
+
+def test_saved_int8_config_reloads_and_weights_stay_fp32(tmp_path) -> None:
+    torch.manual_seed(0)
+    policy = TeleopLSTMPolicy(make_config(inference_dtype="int8")).eval()
+    frames = random_frames(4, seed=4)
+    out = rollout(policy, frames, "int8")
+    policy.save_pretrained(tmp_path)
+    loaded = TeleopLSTMPolicy.from_pretrained(tmp_path, strict=True).eval()
+    assert loaded.config.inference_dtype == "int8"
+    a, b = policy.state_dict(), loaded.state_dict()
+    assert a.keys() == b.keys() and all(b[k].dtype == torch.float32 for k in b)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(rollout(loaded, frames, "int8"), out)
+
+
+@pytest.mark.parametrize("value", ["bf16", "fp32", "", None])
+def test_inference_dtype_is_validated(value: object) -> None:
+    with pytest.raises(ValueError, match=r"inference_dtype must be one of float32, int8"):
+        make_config(inference_dtype=value)
