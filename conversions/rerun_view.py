@@ -9,7 +9,8 @@ Entity layout (all 3D under ``world``, z up, metres):
   frame (a point and an axis triad); ``…/target_trace`` and ``…/actual_trace``: their whole paths.
 - ``world/forces/<side>``: the external force at the palm as an arrow (1 cm per N).
 - ``plots/position|velocity|torque|target/<side>``: joint series (7 per arm, named after the
-  joints); ``plots/tracking/<side>`` target–palm distance (cm); ``plots/force/<side>`` |F| (N);
+  joints); ``plots/tracking/<side>`` target–palm distance (cm, NaN while the arm is not engaged);
+  ``plots/force/<side>`` |F| (N);
   ``plots/gripper/<side>`` the gripper command.
 - ``events``: episode events, safety holds and log lines (TextLog).
 
@@ -91,6 +92,7 @@ class EpisodeView:
     grippers: np.ndarray  # (n, 2)
     force: np.ndarray  # (n, 2, 3) world, N
     force_origin: np.ndarray  # (n, 2, 3) world, m
+    engaged: np.ndarray  # (n, 2) bool: the arm's clutch is engaged (tracking is defined)
     events: list[tuple[float, int, str, str]] = field(default_factory=list)  # t, frame, lvl, text
     model: object = None  # mujoco.MjModel with the visual meshes
 
@@ -160,6 +162,7 @@ def view_from_mcap(path: Path) -> EpisodeView:
         grippers=t.grippers[ti],
         force=force,
         force_origin=origin,
+        engaged=t.engaged[ti],
         events=events,
         model=_visual_model(info.task),
     )
@@ -259,6 +262,8 @@ def view_from_dataset(root: Path, episode: int, repo_id: str | None = None) -> E
         grippers=grippers,
         force=wrench[:, :, :3],
         force_origin=palms,
+        # The dataset keeps one clutch flag (any arm engaged): both arms show it.
+        engaged=np.repeat(engaged[:, None], 2, axis=1),
         events=events,
         model=kin.model,
     )
@@ -294,6 +299,15 @@ def _log_shape(rec, rr, path: str, s: GeomShape) -> None:
         r, h = float(s.size[0]), float(s.size[1])
         shape = rr.Cylinders3D(lengths=[2 * h], radii=[r], colors=[color])
     rec.log(path, shape, static=True)
+
+
+def tracking_cm(view: EpisodeView, arm: int) -> np.ndarray:
+    """(n,) distance from arm ``arm``'s (0 left, 1 right) target to its palm, cm; NaN while
+    that arm's clutch is not engaged, as in the tracking metric (a released arm holds still
+    while its last target stays where the operator let go)."""
+    sl = slice(7 * arm, 7 * arm + 3)
+    err = 100 * np.linalg.norm(view.target[:, sl] - view.actual[:, sl], axis=1)
+    return np.where(view.engaged[:, arm], err, np.nan)
 
 
 def _series(
@@ -423,9 +437,9 @@ def log_view(rec, view: EpisodeView, meshes: bool = True) -> None:
         _series(rec, rr, f"plots/velocity/{side}", view.qd[:, sl], times, joints)
         _series(rec, rr, f"plots/torque/{side}", view.torque[:, sl], times, joints)
         _series(rec, rr, f"plots/target/{side}", view.q_target[:, sl], times, joints)
-        err = np.linalg.norm(view.target[:, sl][:, :3] - view.actual[:, sl][:, :3], axis=1)
         c = SIDE_COLORS[side]
-        _series(rec, rr, f"plots/tracking/{side}", 100 * err, times, [f"{side} target − palm"], c)
+        err = tracking_cm(view, k)
+        _series(rec, rr, f"plots/tracking/{side}", err, times, [f"{side} target − palm"], c)
         f_abs = np.linalg.norm(view.force[:, k], axis=1)
         _series(rec, rr, f"plots/force/{side}", f_abs, times, [f"{side} |F|"], c)
         _series(

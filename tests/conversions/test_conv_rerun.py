@@ -104,3 +104,20 @@ def test_collision_primitives_instead_of_meshes(session, tmp_path: Path) -> None
     assert inspect_main([str(session.files[0]), "--no-meshes", "--save", str(out)]) == 0
     rows = _rows(out)
     assert any("collision" in e for e in rows)
+
+
+def test_tracking_is_plotted_only_while_the_arm_is_engaged(session, recording) -> None:
+    from conversions.rerun_view import tracking_cm, view_from_mcap
+
+    view = view_from_mcap(session.files[0])
+    engaged = recording.ticks.engaged
+    np.testing.assert_array_equal(view.engaged, engaged)
+    assert engaged[:, 1].any() and not engaged.all()  # the session engages and releases
+    for arm in (0, 1):
+        err = tracking_cm(view, arm)
+        assert np.isnan(err[~engaged[:, arm]]).all()
+        sl = slice(7 * arm, 7 * arm + 3)
+        want = 100 * np.linalg.norm(
+            recording.ticks.target[:, sl] - recording.ticks.hand[:, sl], axis=1
+        )
+        np.testing.assert_allclose(err[engaged[:, arm]], want[engaged[:, arm]], rtol=1e-12)
