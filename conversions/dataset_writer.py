@@ -211,7 +211,6 @@ class DatasetWriter:
         self._columns = list(self.schema.names)
         self._data_writer = None
         self._data_path: Path | None = None
-        self._file_start_frame = 0
         self._rows: list[dict] = []
         self._ep_stats: list[dict] = []
         self._finalized = False
@@ -234,7 +233,7 @@ class DatasetWriter:
             self._data_idx = (0, 0)
             self._meta_idx = (0, 0)
             self._frame = 0
-        self._file_start_frame = self._frame
+        self._file_start_frame = self._frame  # first frame of the data file being written
         self._stats_base = meta.stats
 
     @classmethod
