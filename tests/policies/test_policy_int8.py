@@ -9,11 +9,17 @@ from lerobot_policy_teleop_lstm.int8_kernel import dequantize_rows, quantize_row
 from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 from policy_helpers import make_config, random_frames
 
-REL_MAX = 0.10
+REL_MAX = 0.05
 """Tolerance: max |int8 − fp32| over every action of the window, relative to the std of the fp32
-actions (seeded random init; measured 0.02–0.06 on the configurations below)."""
-REL_MEAN = 0.02
-"""Tolerance: mean |int8 − fp32| relative to the same std (measured 0.005–0.012)."""
+actions (seeded random init; measured 0.001–0.023 on the configurations below with int16
+activations and an fp32 head, 0.005–0.047 with the former int8 activations and head)."""
+REL_MEAN = 0.01
+"""Tolerance: mean |int8 − fp32| relative to the same std (measured 0.0003–0.0047; formerly
+0.0013–0.011)."""
+REL_ACT = 0.002
+"""Tolerance: max |int8 − fake-quantised fp32| relative to the same std, where the fp32 model
+carries the int8 path's rounded weights: what the int16 activations and the int32 arithmetic add
+(measured 0.00001–0.00013 on the configurations; int8 activations gave 0.002–0.033)."""
 
 
 def rollout(policy: TeleopLSTMPolicy, frames: list[dict], dtype: str) -> torch.Tensor:
@@ -45,6 +51,38 @@ def test_int8_actions_match_fp32_within_tolerance(kw: dict) -> None:
     dev = (q - ref).abs()
     assert dev.max().item() <= REL_MAX * std, (dev.max().item(), std)
     assert dev.mean().item() <= REL_MEAN * std, (dev.mean().item(), std)
+
+
+def _int8_weight_names(policy: TeleopLSTMPolicy) -> list[str]:
+    """The weight matrices the int8 path rounds to int8 (the encoders' first layers and the
+    head stay fp32)."""
+    names = []
+    for enc in ("vr_encoder", "proprio_encoder", "task_encoder", "trunk"):
+        lins = [i for i, m in enumerate(getattr(policy, enc)) if isinstance(m, torch.nn.Linear)]
+        names += [f"{enc}.{i}.weight" for i in lins[enc != "trunk" :]]
+    return names + [n for n, _ in policy.lstm.named_parameters(prefix="lstm") if "weight" in n]
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{"tiny": False}, {"tiny": True, "lstm_layers": 2, "activation": "gelu"}],
+    ids=["default", "2-layer-gelu"],
+)
+def test_int8_error_is_the_weight_rounding(kw: dict) -> None:
+    """With the int8 path's rounded weights put into the fp32 model, the two agree to REL_ACT:
+    the int16 activations add (almost) nothing to the weights' error."""
+    torch.manual_seed(0)
+    policy = TeleopLSTMPolicy(make_config(**kw)).eval()
+    frames = random_frames(40, batch=2, seed=1)
+    q = rollout(policy, frames, "int8")
+    params = dict(policy.named_parameters())
+    with torch.no_grad():
+        for name in _int8_weight_names(policy):
+            w = params[name]
+            w.copy_(dequantize_rows(*quantize_rows(w), w.shape[1]))
+    ref = rollout(policy, frames, "float32")
+    dev = (q - ref).abs().max().item()
+    assert dev <= REL_ACT * ref.std().item(), (dev, ref.std().item())
 
 
 def test_int8_keeps_the_select_action_semantics() -> None:

@@ -4,12 +4,17 @@ Why C: at batch 1 on one CPU thread the fp32 model streams 9.9 MB of weights per
 the L3 cache of the reference machine), and PyTorch's quantised ops (fbgemm / oneDNN
 ``linear_dynamic``) cost ~50 µs of fixed overhead each, more than the arithmetic; so the whole
 frame (VR encoding, encoders, trunk, LSTM cell, head) runs in ``int8_step.c`` behind one ctypes
-call, with int8 weights (2.5 MB) and int8 × int8 → int32 dot products (AVX2 where the host has
-it, a plain loop otherwise).
+call, with int8 weights in memory and int8 weight × int16 activation → int32 dot products (AVX2
+where the host has it, a plain loop otherwise).
 
 Quantisation (from the fp32 parameters, at the first ``select_action``; checkpoints stay fp32):
-weights per output row, symmetric, |q| ≤ 127; activations per call and vector, symmetric. The
-first layer of each encoder keeps fp32 weights because its inputs mix units (m, m/s, rad/s).
+weights per output row, symmetric, |q| ≤ 127; activations per call and vector, symmetric int16
+(|q| ≤ 32767, less for rows longer than 516 inputs, see ``K_MAX_INT8``), so the activation
+rounding is ~256× finer than int8's and the error left is the weights'. fp32 weights are kept
+where int8 costs accuracy for little speed: the first layer of each encoder (its inputs mix
+units: m, m/s, rad/s) and the action head (its MLP and the output layer, whose weight rounding
+goes straight into the action; measured on the trained BC checkpoint, these two layers gave two
+thirds of the int8-weight deviation).
 
 The library is compiled once per source/compiler/CPU with the host C compiler (``$CC``, else
 ``cc``) at ``-O3 -march=native`` into ``$TELEOP_LSTM_KERNEL_CACHE`` (default
@@ -49,6 +54,10 @@ ACTIVATION_IDS: dict[type[nn.Module], int] = {
     nn.GELU: 4,
 }
 K_ALIGN = 32  # int8 row length multiple of the AVX2 kernel
+# Longest int8 row. The int32 sum of a row is at most K · 127 · qmax, so the C kernel lowers the
+# activations' range from 32767 to 2^31 / (127 K) beyond K = 516; past this length that range
+# would be coarse, and the layer keeps fp32 weights instead.
+K_MAX_INT8 = 4096
 N_ALIGN = 4  # rows per kernel iteration
 
 
@@ -84,7 +93,7 @@ class _Model(ctypes.Structure):
         ("lstm_hh", POINTER(_Linear)),
         ("vr_lin", c_void_p),
         ("vr_quad", c_void_p),
-        *[(name, c_void_p) for name in ("fa", "fb", "fcat", "fgates", "fin", "q8", "acc")],
+        *[(name, c_void_p) for name in ("fa", "fb", "fcat", "fgates", "fin", "q16", "acc")],
         *[
             (name, c_int32)
             for name in (
@@ -193,6 +202,7 @@ class Int8Step:
         self._lib = load_library()
         self._keep: list[object] = []  # owners of every buffer the C struct points to
         self.weight_bytes = 0  # of the weight matrices the frame streams (int8 and fp32)
+        # fp32 weights: each encoder's first layer (mixed units) and the action head (sensitive).
         cfg = policy.config
         self._params = list(policy.parameters())
         self._versions = [p._version for p in self._params]
@@ -204,8 +214,8 @@ class Int8Step:
         m.proprio = self._mlp(policy.proprio_encoder, fp32_first=True, widths=widths)
         m.task = self._mlp(policy.task_encoder, fp32_first=True, widths=widths)
         m.trunk = self._mlp(policy.trunk, fp32_first=False, widths=widths)
-        m.head = self._mlp(policy.head[0], fp32_first=False, widths=widths)
-        m.out = self._linear(policy.head[1], fp32=False, widths=widths)
+        m.head = self._mlp(policy.head[0], fp32_first=True, fp32_all=True, widths=widths)
+        m.out = self._linear(policy.head[1], fp32=True, widths=widths)
         hd, n_lstm = cfg.lstm_hidden, cfg.lstm_layers
         ih = (_Linear * n_lstm)()
         hh = (_Linear * n_lstm)()
@@ -232,7 +242,7 @@ class Int8Step:
         for name, size in sizes.items():
             setattr(m, name, self._array(np.zeros(size, np.float32)))
         kmax = -(-wmax // K_ALIGN) * K_ALIGN
-        m.q8 = self._array(np.zeros(kmax, np.int8))
+        m.q16 = self._array(np.zeros(kmax, np.int16))  # the int16 activations of one layer
         m.acc = self._array(np.zeros(-(-wmax // N_ALIGN) * N_ALIGN, np.int32))
         m.n_lstm, m.hidden, m.history, m.act = n_lstm, hd, cfg.history, act
         m.action_dim, m.state_dim, m.task_dim, m.vr_dim = ACTION_DIM, STATE_DIM, TASK_DIM, VR_DIM
@@ -253,7 +263,7 @@ class Int8Step:
         n, k = w.shape
         widths += [n, k]
         lin = _Linear(n=n, k=k)
-        if fp32:
+        if fp32 or k > K_MAX_INT8:
             lin.wt = self._array(w.detach().t())
             lin.kp = k
             self.weight_bytes += 4 * n * k
@@ -267,11 +277,13 @@ class Int8Step:
     def _linear(self, mod: nn.Linear, fp32: bool, widths: list[int]) -> _Linear:
         return self._linear_from(mod.weight, mod.bias, fp32, widths)
 
-    def _mlp(self, seq: nn.Sequential, fp32_first: bool, widths: list[int]) -> _Mlp:
+    def _mlp(
+        self, seq: nn.Sequential, fp32_first: bool, widths: list[int], fp32_all: bool = False
+    ) -> _Mlp:
         lins = [m for m in seq if isinstance(m, nn.Linear)]
         arr = (_Linear * max(len(lins), 1))()
         for i, mod in enumerate(lins):
-            arr[i] = self._linear(mod, fp32_first and i == 0, widths)
+            arr[i] = self._linear(mod, fp32_all or (fp32_first and i == 0), widths)
         self._keep.append(arr)
         out = _Mlp(layers=arr, n_layers=len(lins))
         ln = seq[-1] if len(seq) and isinstance(seq[-1], nn.LayerNorm) else None

@@ -1,9 +1,10 @@
 /* One select_action frame of teleop_lstm with int8 weights, in one call (see int8_kernel.py).
  *
  * Int8 layers: weights quantised per output row (symmetric, |q| <= 127, scale per row),
- * activations quantised per call per vector (symmetric, |q| <= 127), int32 dot products,
- * y = bias + dot * w_scale[row] * x_scale. The first layer of each encoder keeps fp32 weights
- * (its inputs mix units: metres, m/s, rad/s), stored transposed (k, n).
+ * activations quantised per call per vector to int16 (symmetric, |q| <= 32767), int32 dot
+ * products, y = bias + dot * w_scale[row] * x_scale. Layers with w8 == NULL keep fp32 weights,
+ * stored transposed (k, n): the first layer of each encoder (its inputs mix units: metres, m/s,
+ * rad/s) and the action head (int8_kernel.py).
  *
  * Built by int8_kernel.py with the host compiler at -O3 -march=native, without -ffast-math
  * (which would set flush-to-zero for the whole process when the library loads). */
@@ -39,7 +40,7 @@ typedef struct {
     const float *vr_lin;     /* (28, 12) */
     const float *vr_quad;    /* (16, 10) */
     float *fa, *fb, *fcat, *fgates, *fin; /* scratch, sizes from int8_kernel.py */
-    int8_t *q8;
+    int16_t *q16; /* (max k rounded up to 32) */
     int32_t *acc;
     int32_t n_lstm, hidden, history, act, action_dim, state_dim, task_dim, vr_dim;
 } Model;
@@ -78,21 +79,24 @@ static void layer_norm(float *x, int n, const float *w, const float *b, float ep
     for (i = 0; i < n; i++) x[i] = (x[i] - m) * inv * w[i] + b[i];
 }
 
-/* acc[r] = sum_j w[r, j] * x[j] for r < n4; x and rows zero-padded to kp. */
-static void gemv_s8(const int8_t *w, const int8_t *x, int32_t *acc, int n4, int kp) {
+/* acc[r] = sum_j w[r, j] * x[j] for r < n4; x and rows zero-padded to kp (a multiple of 32).
+ * int8 weights sign-extended to int16 against int16 activations: each int32 lane sums kp / 8
+ * products of |w| <= 127 and |x| <= 32767, so no overflow for kp <= 4096 (checked in Python). */
+static void gemv_s8s16(const int8_t *w, const int16_t *x, int32_t *acc, int n4, int kp) {
 #if defined(__AVX2__)
-    const __m256i ones = _mm256_set1_epi16(1);
     for (int r = 0; r < n4; r += 4) {
         const int8_t *w0 = w + (long)r * kp;
         __m256i a0 = _mm256_setzero_si256(), a1 = a0, a2 = a0, a3 = a0;
         for (int j = 0; j < kp; j += 32) {
-            __m256i xv = _mm256_loadu_si256((const __m256i *)(x + j));
-            __m256i ax = _mm256_sign_epi8(xv, xv); /* |x| as u8, the sign moves onto w */
+            __m256i xl = _mm256_loadu_si256((const __m256i *)(x + j));
+            __m256i xh = _mm256_loadu_si256((const __m256i *)(x + j + 16));
 #define ROW(i, a)                                                                             \
     {                                                                                         \
         __m256i wv = _mm256_loadu_si256((const __m256i *)(w0 + (long)(i) * kp + j));          \
-        __m256i p = _mm256_maddubs_epi16(ax, _mm256_sign_epi8(wv, xv));                        \
-        a = _mm256_add_epi32(a, _mm256_madd_epi16(p, ones));                                  \
+        __m256i wl = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(wv));                        \
+        __m256i wh = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(wv, 1));                   \
+        a = _mm256_add_epi32(a, _mm256_madd_epi16(wl, xl));                                   \
+        a = _mm256_add_epi32(a, _mm256_madd_epi16(wh, xh));                                   \
     }
             ROW(0, a0) ROW(1, a1) ROW(2, a2) ROW(3, a3)
 #undef ROW
@@ -124,10 +128,13 @@ static void linear(const Model *m, const Linear *L, const float *x, float *y) {
     }
     float amax = 0.0f;
     for (j = 0; j < k; j++) amax = fmaxf(amax, fabsf(x[j]));
-    float sx = amax > 0.0f ? amax / 127.0f : 1.0f, inv = 1.0f / sx;
-    for (j = 0; j < k; j++) m->q8[j] = (int8_t)lrintf(x[j] * inv);
-    memset(m->q8 + k, 0, L->kp - k);
-    gemv_s8(L->w8, m->q8, m->acc, (n + 3) & ~3, L->kp);
+    /* |sum| <= k * 127 * qmax must fit the int32 accumulator: qmax = 32767 up to k = 516,
+     * less beyond (k = 576: 29356). */
+    const float qmax = fminf(32767.0f, floorf(2147483647.0f / (127.0f * (float)k)));
+    float sx = amax > 0.0f ? amax / qmax : 1.0f, inv = 1.0f / sx;
+    for (j = 0; j < k; j++) m->q16[j] = (int16_t)lrintf(x[j] * inv);
+    memset(m->q16 + k, 0, sizeof(int16_t) * (L->kp - k));
+    gemv_s8s16(L->w8, m->q16, m->acc, (n + 3) & ~3, L->kp);
     for (i = 0; i < n; i++)
         y[i] = (L->bias ? L->bias[i] : 0.0f) + (float)m->acc[i] * (L->wscale[i] * sx);
 }
