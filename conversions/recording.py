@@ -258,17 +258,12 @@ def _json(text: str | None, default):
 
 # ----------------------------------------------------------------------------- decoding
 def _poses(msgs: Sequence, name: str) -> np.ndarray:
-    """(n, 14) from a repeated ``Pose`` field of two poses: position (3) + quaternion wxyz (4)."""
-    out = np.empty((len(msgs), 14))
+    """(n, 14) from a repeated ``Pose`` field of two poses, message by message: position (3) +
+    quaternion wxyz (4) each; NaN where a message has fewer than two."""
+    out = np.full((len(msgs), 14), np.nan)
     for i, m in enumerate(msgs):
-        poses = getattr(m, name)
-        row = out[i]
-        for k in range(2):
-            if k < len(poses):
-                p, o = poses[k].position, poses[k].orientation
-                row[7 * k : 7 * k + 7] = (p.x, p.y, p.z, o.w, o.x, o.y, o.z)
-            else:
-                row[7 * k : 7 * k + 7] = np.nan
+        poses = getattr(m, name)[:2]
+        out[i, : 7 * len(poses)] = tuple(_pose_values(poses))
     return out
 
 
@@ -387,17 +382,12 @@ def _wrench(items: list[tuple[object, bytes]]) -> WrenchArrays:
     merged.ParseFromString(b"".join(raw for _, raw in items))
     if len(merged.palms) == 2 * n:
         v = np.fromiter(_wrench_values(merged.palms), dtype=float, count=18 * n).reshape(n, 2, 9)
-        w = v[:, :, :6].reshape(n, 12).copy()
-        pt = v[:, :, 6:].copy()
-        return WrenchArrays(tick=tick, wrench=w, point=pt)
-    w = np.zeros((n, 12))
-    pt = np.zeros((n, 2, 3))
+        return WrenchArrays(tick=tick, wrench=v[:, :, :6].reshape(n, 12), point=v[:, :, 6:].copy())
+    v = np.zeros((n, 2, 9))
     for i, m in enumerate(msgs):
-        for k, palm in enumerate(m.palms[:2]):
-            f, t, p = palm.force, palm.torque, palm.point
-            w[i, 6 * k : 6 * k + 6] = (f.x, f.y, f.z, t.x, t.y, t.z)
-            pt[i, k] = (p.x, p.y, p.z)
-    return WrenchArrays(tick=tick, wrench=w, point=pt)
+        palms = m.palms[:2]
+        v[i, : len(palms)] = np.reshape(tuple(_wrench_values(palms)), (len(palms), 9))
+    return WrenchArrays(tick=tick, wrench=v[:, :, :6].reshape(n, 12), point=v[:, :, 6:].copy())
 
 
 def _controller(msgs: list) -> ControllerArrays:

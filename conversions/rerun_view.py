@@ -10,8 +10,7 @@ Entity layout (all 3D under ``world``, z up, metres):
 - ``world/forces/<side>``: the external force at the palm as an arrow (1 cm per N).
 - ``plots/position|velocity|torque|target/<side>``: joint series (7 per arm, named after the
   joints); ``plots/tracking/<side>`` target–palm distance (cm, NaN while the arm is not engaged);
-  ``plots/force/<side>`` |F| (N);
-  ``plots/gripper/<side>`` the gripper command.
+  ``plots/force/<side>`` |F| (N); ``plots/gripper/<side>`` the gripper command.
 - ``events``: episode events, safety holds and log lines (TextLog).
 
 Timelines: ``frame`` (tick index for a recording, frame index for a dataset episode) and

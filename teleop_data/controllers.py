@@ -128,9 +128,9 @@ class PolicyController:
     torch thread (``torch.set_num_threads(num_threads)``, process-wide).
 
     ``inference_dtype`` overrides the checkpoint's ``config.inference_dtype`` for policies that
-    have one (teleop_lstm: ``"float32"`` or ``"int8"``, the quantised CPU fast path); None keeps
-    the saved value, which is what ``policy:PATH`` specs use (set it in the folder's
-    config.json, or train with ``--policy.inference_dtype=int8``).
+    have one (teleop_lstm: ``"float32"`` or ``"int8"``, the quantised CPU fast path), as the
+    spec ``policy:PATH@int8`` does; None keeps the saved value (the folder's config.json, set
+    at training with ``--policy.inference_dtype=int8``), as a plain ``policy:PATH`` does.
     """
 
     PRETRAINED_FILES: tuple[str, ...] = (

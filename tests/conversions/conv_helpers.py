@@ -122,3 +122,44 @@ def assert_same_schema(a, b, what: str) -> None:
         return meta
 
     assert features(a) == features(b), what
+
+
+def dataset_files(root: Path) -> dict[str, object]:
+    """Every file of a dataset by relative path: parquet files as Arrow tables, others as bytes."""
+    import pyarrow.parquet as pq
+
+    return {
+        str(p.relative_to(root)): pq.read_table(p) if p.suffix == ".parquet" else p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def assert_equivalent_datasets(a: Path, b: Path, stats_atol: float = 0.0) -> None:
+    """The datasets at ``a`` and ``b`` hold the same files: parquet tables with the same fields,
+    features metadata (see :func:`assert_same_schema`) and values; ``stats.json`` with the same
+    features and statistics, equal to rtol 1e-9 (and ``stats_atol``); other JSON files equal
+    once parsed; anything else byte for byte."""
+    import json
+
+    import numpy as np
+
+    fa, fb = dataset_files(a), dataset_files(b)
+    assert fa.keys() == fb.keys()
+    for k in fa:
+        if k.endswith(".parquet"):
+            assert_same_schema(fa[k], fb[k], k)
+            assert fa[k].equals(fb[k]), k
+        elif k.endswith("stats.json"):
+            sa, sb = json.loads(fa[k]), json.loads(fb[k])
+            assert sa.keys() == sb.keys()
+            for feat in sa:
+                assert sa[feat].keys() == sb[feat].keys(), feat
+                for stat in sa[feat]:
+                    np.testing.assert_allclose(
+                        sa[feat][stat], sb[feat][stat], rtol=1e-9, atol=stats_atol, err_msg=feat
+                    )
+        elif k.endswith(".json"):
+            assert json.loads(fa[k]) == json.loads(fb[k]), k
+        else:
+            assert fa[k] == fb[k], k

@@ -9,9 +9,8 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 import pytest
-from conv_helpers import REPO_ID, assert_same_schema, rewrite_mcap
+from conv_helpers import REPO_ID, assert_equivalent_datasets, dataset_files, rewrite_mcap
 
 from conversions.dataset import (
     PROVENANCE_FILE,
@@ -30,20 +29,10 @@ def _config(root: Path, **kw) -> ConvertConfig:
     return ConvertConfig(root=root, repo_id=REPO_ID, progress=False, **kw)
 
 
-def _tables(root: Path) -> dict[str, object]:
-    """Every file of a dataset by relative path: parquet files as Arrow tables, others as bytes."""
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if p.is_file():
-            rel = str(p.relative_to(root))
-            out[rel] = pq.read_table(p) if p.suffix == ".parquet" else p.read_bytes()
-    return out
-
-
 def _same_dataset(a: Path | dict, b: Path | dict) -> None:
     """Same files with the same content (parquet: the same Arrow tables); mtimes do not matter."""
-    ta = _tables(a) if isinstance(a, Path) else a
-    tb = _tables(b) if isinstance(b, Path) else b
+    ta = dataset_files(a) if isinstance(a, Path) else a
+    tb = dataset_files(b) if isinstance(b, Path) else b
     assert ta.keys() == tb.keys()
     for k in ta:
         if k.endswith(".parquet"):
@@ -113,25 +102,7 @@ def test_the_direct_writer_writes_what_lerobots_own_api_writes(
     agree to 1e-9 (one weighted sum instead of LeRobot's running pairwise aggregate)."""
     ref = tmp_path / "lerobot"
     convert_sessions([session.folder], _config(ref, writer="lerobot"))
-    ta, tb = _tables(dataset_root), _tables(ref)
-    assert ta.keys() == tb.keys()
-    for k in ta:
-        if k.endswith(".parquet"):
-            assert_same_schema(ta[k], tb[k], k)
-            assert ta[k].equals(tb[k]), k
-        elif k.endswith("stats.json"):
-            sa, sb = json.loads(ta[k]), json.loads(tb[k])
-            assert sa.keys() == sb.keys()
-            for feat in sa:
-                assert sa[feat].keys() == sb[feat].keys()
-                for stat in sa[feat]:
-                    np.testing.assert_allclose(
-                        sa[feat][stat], sb[feat][stat], rtol=1e-9, atol=1e-12, err_msg=feat
-                    )
-        elif k.endswith(".json"):
-            assert json.loads(ta[k]) == json.loads(tb[k]), k
-        else:
-            assert ta[k] == tb[k], k
+    assert_equivalent_datasets(dataset_root, ref, stats_atol=1e-12)
 
 
 def test_an_unknown_writer_is_refused_with_the_choices(tmp_path: Path) -> None:
@@ -142,7 +113,7 @@ def test_an_unknown_writer_is_refused_with_the_choices(tmp_path: Path) -> None:
 def test_append_adds_only_new_sessions(dataset_root: Path, session, tmp_path: Path) -> None:
     root = tmp_path / "ds"
     shutil.copytree(dataset_root, root)
-    before = _tables(root)
+    before = dataset_files(root)
     r = convert_sessions([session.folder], _config(root, append=True))
     assert not r.changed and r.added == [] and r.total_episodes == 2
     assert all("already in the dataset" in s.reason for s in r.skipped)
@@ -219,7 +190,7 @@ def test_a_bad_file_stops_the_conversion_and_leaves_nothing(session, tmp_path: P
     assert not root.exists() and list(tmp_path.glob("ds.tmp-*")) == []
     # With an existing dataset: it is left exactly as it was.
     convert_sessions([session.folder], _config(root))
-    before = _tables(root)
+    before = dataset_files(root)
     with pytest.raises(RecordingError, match="episode_000009.mcap"):
         convert_sessions([src], _config(root, overwrite=True))
     _same_dataset(before, root)

@@ -263,3 +263,37 @@ def test_recorded_dynamics_are_used_when_present(session, tmp_path) -> None:
     )
     with pytest.raises(RecordingError, match="dynamics"):
         episode_dynamics(read_episode(bad, controller=False))
+
+
+def test_a_missing_pose_or_palm_reads_as_nan_or_zero(session, tmp_path) -> None:
+    """A tick with one hand pose and a wrench with one palm take the per-message paths: the
+    missing pose is NaN, the missing palm zero, every other value as recorded."""
+    from teleop_data.schemas import v1
+
+    def edit(topic: str, data: bytes) -> bytes:
+        cls = {"/teleop/tick": v1.ControlTick, "/teleop/wrench": v1.Wrench}.get(topic)
+        if cls is None:
+            return data
+        m = cls()
+        m.ParseFromString(data)
+        if m.tick == 7:
+            del (m.hand if cls is v1.ControlTick else m.palms)[1]
+        return m.SerializeToString()
+
+    full = read_episode(session.files[0], controller=False, logs=False)
+    cut = read_episode(
+        rewrite_mcap(session.files[0], tmp_path / "cut.mcap", edit=edit),
+        controller=False,
+        logs=False,
+    )
+    row = int(np.flatnonzero(full.ticks.tick == 7)[0])
+    assert np.isnan(cut.ticks.hand[row, 7:]).all()
+    np.testing.assert_array_equal(cut.ticks.hand[row, :7], full.ticks.hand[row, :7])
+    others = np.arange(len(full.ticks)) != row
+    np.testing.assert_array_equal(cut.ticks.hand[others], full.ticks.hand[others])
+    np.testing.assert_array_equal(cut.ticks.target, full.ticks.target)
+    w_row = int(np.flatnonzero(full.wrench.tick == 7)[0])
+    assert (cut.wrench.wrench[w_row, 6:] == 0).all() and (cut.wrench.point[w_row, 1] == 0).all()
+    np.testing.assert_array_equal(cut.wrench.wrench[w_row, :6], full.wrench.wrench[w_row, :6])
+    np.testing.assert_array_equal(cut.wrench.point[w_row, 0], full.wrench.point[w_row, 0])
+    np.testing.assert_array_equal(cut.wrench.wrench[others], full.wrench.wrench[others])

@@ -4,13 +4,12 @@ histogram, and whole datasets (create, resume, file rollover) equal to LeRobot's
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conv_helpers import assert_same_schema
+from conv_helpers import assert_equivalent_datasets
 
 from conversions.dataset_writer import (
     N_BINS,
@@ -123,31 +122,6 @@ def _write_direct(root: Path, episodes, resume: bool, **kw) -> None:
     w.finalize()
 
 
-def _files(root: Path) -> dict[str, object]:
-    return {
-        str(p.relative_to(root)): pq.read_table(p) if p.suffix == ".parquet" else p.read_text()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
-def _assert_same_dataset(a: Path, b: Path) -> None:
-    fa, fb = _files(a), _files(b)
-    assert fa.keys() == fb.keys()
-    for k in fa:
-        if k.endswith(".parquet"):
-            assert_same_schema(fa[k], fb[k], k)
-            assert fa[k].equals(fb[k]), k
-        elif k.endswith("stats.json"):
-            sa, sb = json.loads(fa[k]), json.loads(fb[k])
-            assert sa.keys() == sb.keys()
-            for feat in sa:
-                for stat in sa[feat]:
-                    np.testing.assert_allclose(sa[feat][stat], sb[feat][stat], rtol=1e-9, atol=0)
-        else:
-            assert json.loads(fa[k]) == json.loads(fb[k]), k
-
-
 def test_a_dataset_created_then_resumed_equals_lerobots(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     first = [(_frames(rng, 40), "pick"), (_frames(rng, 33), "door"), (_frames(rng, 2), "pick")]
@@ -155,7 +129,7 @@ def test_a_dataset_created_then_resumed_equals_lerobots(tmp_path: Path) -> None:
     for write, name in ((_write_lerobot, "lerobot"), (_write_direct, "direct")):
         write(tmp_path / name, first, resume=False)
         write(tmp_path / name, later, resume=True)
-    _assert_same_dataset(tmp_path / "direct", tmp_path / "lerobot")
+    assert_equivalent_datasets(tmp_path / "direct", tmp_path / "lerobot")
     # Resumed writing starts new data and episode files, as LeRobot's does.
     assert (tmp_path / "direct" / "data" / "chunk-000" / "file-001.parquet").is_file()
 
