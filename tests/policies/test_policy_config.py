@@ -49,10 +49,19 @@ def test_processor_factory_found_by_name() -> None:
 
 
 def test_delta_indices() -> None:
-    c = make_config(train_window=8)
+    c = make_config(train_window=8, fast_windows=False)
     assert c.observation_delta_indices == list(range(-7, 1))
     assert c.action_delta_indices == list(range(-8, 1))
     assert c.reward_delta_indices is None
+    # fast_windows: LeRobot loads single frames; the preprocessor's window step uses the same
+    # offsets.
+    from lerobot_policy_teleop_lstm.windows import window_deltas
+
+    fast = make_config(train_window=8)
+    assert fast.observation_delta_indices is None and fast.action_delta_indices is None
+    obs_d, act_d = window_deltas(8)
+    assert obs_d.tolist() == c.observation_delta_indices
+    assert act_d.tolist() == c.action_delta_indices
 
 
 def test_default_size_is_about_2_5m_parameters() -> None:

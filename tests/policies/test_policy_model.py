@@ -42,6 +42,75 @@ def test_select_action_equals_sequence_forward(tiny: bool) -> None:
     assert (mean - outs).abs().max().item() < 1e-5
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"action_mode": "relative"},
+        {"prev_action_input": False},
+        {"action_mode": "relative", "prev_action_input": False},
+    ],
+    ids=["relative", "no_prev_action", "relative_no_prev"],
+)
+def test_options_keep_step_equal_to_sequence(kw: dict) -> None:
+    torch.manual_seed(4)
+    policy = TeleopLSTMPolicy(make_config(**kw)).eval()
+    batch, outs = closed_loop_window(policy, random_frames(12, batch=2, seed=6))
+    with torch.no_grad():
+        mean, _ = policy.sequence_outputs(batch)
+    assert (mean - outs).abs().max().item() < 1e-5
+
+
+def test_relative_mode_adds_the_measured_joints_back() -> None:
+    """With a zero head the relative policy commands q* = q + (c_a − c_q): in normalised units
+    a_n = s_q·q_n / s_a (the scales saved as buffers); the torques stay the head's (zero)."""
+    policy = TeleopLSTMPolicy(make_config(action_mode="relative")).eval()
+    with torch.no_grad():
+        policy.rel_q_scale.copy_(torch.linspace(0.5, 2.0, 14))
+        policy.rel_a_scale.copy_(torch.linspace(1.0, 3.0, 14))
+        last = policy.head[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+    frame = random_frames(1, batch=3, seed=7)[0]
+    with torch.no_grad():
+        a = policy.select_action(frame)
+    want = policy.rel_q_scale * frame["observation.state"][:, :14] / policy.rel_a_scale
+    torch.testing.assert_close(a[:, :14], want, rtol=1e-6, atol=1e-6)
+    assert torch.equal(a[:, 14:], torch.zeros(3, 14))
+    with torch.no_grad():  # a unit of the joint output moves the target by relative_action_scale
+        last.bias[:14] = 1.0
+        policy.reset()
+        b = policy.select_action(frame)
+    step = (b - a)[:, :14] * policy.rel_a_scale
+    torch.testing.assert_close(
+        step, torch.full_like(step, policy.config.relative_action_scale), rtol=1e-5, atol=1e-6
+    )
+
+
+def test_relative_scales_come_from_the_conditioned_statistics(synthetic_meta) -> None:
+    from lerobot_policy_teleop_lstm.processor_teleop_lstm import condition_stats
+
+    cfg = make_config(action_mode="relative")
+    policy = TeleopLSTMPolicy(cfg, dataset_stats=synthetic_meta.stats)
+    stats = condition_stats(synthetic_meta.stats, cfg)
+    torch.testing.assert_close(
+        policy.rel_q_scale, torch.as_tensor(stats["observation.state"]["std"][:14])
+    )
+    torch.testing.assert_close(policy.rel_a_scale, torch.as_tensor(stats["action"]["std"][:14]))
+    assert "rel_q_scale" in policy.state_dict()  # saved: rollout needs no dataset
+
+
+def test_without_the_previous_action_input_actions_do_not_depend_on_it() -> None:
+    torch.manual_seed(5)
+    policy = TeleopLSTMPolicy(make_config(prev_action_input=False)).eval()
+    batch, _ = closed_loop_window(policy, random_frames(10, batch=2, seed=8))
+    other = dict(batch)
+    other["action"] = batch["action"] + 3.0
+    with torch.no_grad():
+        m1, _ = policy.sequence_outputs(batch)
+        m2, _ = policy.sequence_outputs(other)
+    assert torch.equal(m1, m2)
+
+
 def test_two_layer_lstm_step_equals_sequence() -> None:
     torch.manual_seed(1)
     policy = TeleopLSTMPolicy(make_config(lstm_layers=2)).eval()

@@ -4,6 +4,7 @@ passes through, save/load."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from lerobot.policies.factory import make_pre_post_processors
 from lerobot_policy_teleop_lstm.processor_teleop_lstm import condition_stats
@@ -59,7 +60,7 @@ def test_constant_dimensions_are_floored(synthetic_meta) -> None:
     cfg = make_config(min_std=0.01)
     conditioned = condition_stats(stats, cfg)
     assert set(conditioned) == {"observation.state", "action"}
-    assert (conditioned["action"]["std"][14:] == np.float32(0.01)).all()
+    assert (conditioned["action"]["std"][14:] == np.float32(cfg.min_std_tau)).all()
     pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
     batch = _batch(synthetic_meta)
     batch["action"][:, 14:] = 0.0
@@ -88,3 +89,22 @@ def test_saved_processors_reload_identically(synthetic_meta, tmp_path) -> None:
     for k in ("observation.vr", "observation.state", "observation.task", "action"):
         assert torch.equal(a[k], b[k])
     assert torch.equal(post(a["action"]), post2(b["action"]))
+
+
+def test_torque_scale_rule(synthetic_meta) -> None:
+    """The rule: every scale is floored at min_std (rad, rad/s), the 14 feed-forward torques of
+    ``action`` at min_std_tau (N·m); a torque that did vary keeps its own std; MIN_MAX floors
+    half the range the same way."""
+    stats = {k: dict(v) for k, v in synthetic_meta.stats.items()}
+    tau_std = np.r_[np.zeros(7), np.full(6, 0.05), 2.0]
+    stats["action"]["std"] = np.r_[np.full(14, 1e-4), tau_std]
+    stats["action"]["min"] = np.r_[np.zeros(14), -tau_std]
+    stats["action"]["max"] = np.r_[np.zeros(14), tau_std]
+    cfg = make_config(min_std=0.02, min_std_tau=0.75)
+    got = condition_stats(stats, cfg)["action"]
+    want = np.r_[np.full(14, 0.02), np.full(13, 0.75), 2.0].astype(np.float32)
+    np.testing.assert_array_equal(got["std"], want)
+    np.testing.assert_allclose((got["max"] - got["min"]) / 2, want, rtol=1e-6)
+    assert (condition_stats(stats, cfg)["observation.state"]["std"] >= 0.02).all()
+    with pytest.raises(ValueError, match="min_std_tau"):
+        make_config(min_std_tau=0.0)

@@ -89,7 +89,9 @@ def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_m
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 
     torch.manual_seed(0)
-    cfg = make_config()
+    cfg = make_config(
+        fast_windows=False
+    )  # LeRobot's own windows (the fast path: test_policy_windows)
     ds = LeRobotDataset(
         REPO_ID, root=synthetic_root, delta_timestamps=resolve_delta_timestamps(cfg, synthetic_meta)
     )

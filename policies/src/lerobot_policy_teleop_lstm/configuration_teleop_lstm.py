@@ -32,6 +32,7 @@ from teleop_data.contract import (
 
 ACTIVATIONS: tuple[str, ...] = ("elu", "relu", "silu", "tanh", "gelu")
 INFERENCE_DTYPES: tuple[str, ...] = ("float32", "int8")
+ACTION_MODES: tuple[str, ...] = ("absolute", "relative")
 NORMALISED_MODES: tuple[NormalizationMode, ...] = (
     NormalizationMode.MEAN_STD,
     NormalizationMode.MIN_MAX,
@@ -111,9 +112,22 @@ class TeleopLSTMConfig(PreTrainedConfig):
     # Gaussian head for PPO (normalised action units); BC trains only the mean.
     log_std_init: float = math.log(0.05)
 
+    # What the joint half of the output means: "absolute" (the network's output is the
+    # normalised target q*) or "relative" (its output r is the offset from the measured joints,
+    # q* = q + (c_action − c_state) + relative_action_scale · r, added back inside the model, so
+    # select_action, the processors and PPO still see absolute normalised targets).
+    action_mode: str = "absolute"
+    relative_action_scale: float = 0.05  # rad per unit of the relative output
+    # The previous action among the proprioception inputs (False: always zero, train and rollout).
+    prev_action_input: bool = True
+
     # Training (BC).
     prev_action_noise: float = 0.0  # std, normalised units, added to the previous-action input
     min_std: float = 1e-2
+    min_std_tau: float = 0.5  # N·m: floor of the feed-forward torques' normalisation scale
+    # Windows gathered by the preprocessor from an in-memory copy of the dataset (windows.py)
+    # instead of LeRobot's per-key delta-timestamp queries (same tensors, ~100× faster here).
+    fast_windows: bool = True
     optimizer_lr: float = 1e-3
     optimizer_weight_decay: float = 1e-4
     optimizer_grad_clip_norm: float = 1.0
@@ -158,7 +172,24 @@ class TeleopLSTMConfig(PreTrainedConfig):
                 f"TeleopLSTMConfig.inference_dtype must be one of {', '.join(INFERENCE_DTYPES)}, "
                 f"got {self.inference_dtype!r}"
             )
-        for name in ("vr_delta_scale", "min_std", "optimizer_lr", "scheduler_decay_lr"):
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"TeleopLSTMConfig.action_mode must be one of {', '.join(ACTION_MODES)}, "
+                f"got {self.action_mode!r}"
+            )
+        for name in ("prev_action_input", "fast_windows"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"TeleopLSTMConfig.{name} must be true or false, got {getattr(self, name)!r}"
+                )
+        for name in (
+            "vr_delta_scale",
+            "min_std",
+            "min_std_tau",
+            "relative_action_scale",
+            "optimizer_lr",
+            "scheduler_decay_lr",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TeleopLSTMConfig.{name} must be finite and > 0, got {v!r}")
@@ -189,14 +220,20 @@ class TeleopLSTMConfig(PreTrainedConfig):
 
     # ---------------------------------------------------------------- LeRobot hooks
     @property
-    def observation_delta_indices(self) -> list[int]:
-        """Frames of one training window: the last ``train_window`` up to the sample's frame."""
+    def observation_delta_indices(self) -> list[int] | None:
+        """Frames of one training window: the last ``train_window`` up to the sample's frame.
+        None with ``fast_windows``: LeRobot loads the sampled frame and the preprocessor's
+        window step gathers the window (the same frames, see windows.py)."""
+        if self.fast_windows:
+            return None
         return list(range(1 - self.train_window, 1))
 
     @property
-    def action_delta_indices(self) -> list[int]:
+    def action_delta_indices(self) -> list[int] | None:
         """One action more than frames: index k is the previous action of frame k and the
-        target of frame k − 1."""
+        target of frame k − 1 (None with ``fast_windows``, as above)."""
+        if self.fast_windows:
+            return None
         return list(range(-self.train_window, 1))
 
     @property

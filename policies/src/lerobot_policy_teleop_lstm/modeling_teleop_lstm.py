@@ -167,6 +167,11 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config: TeleopLSTMConfig = config
+        dataset_meta = kwargs.get("dataset_meta")
+        if config.fast_windows and dataset_meta is not None:
+            from .windows import bind_training_dataset
+
+            bind_training_dataset(dataset_meta)  # training: the preprocessor's window step
         act, ln = config.activation, config.layer_norm
         self.vr_encoder = mlp(VR_FEATURES, config.vr_dims, act, ln)
         self.proprio_encoder = mlp(config.history * FRAME_DIM, config.proprio_dims, act, ln)
@@ -184,6 +189,12 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         lin, quad = vr_encoding_matrices(config.vr_delta_scale)
         self.register_buffer("_vr_lin", lin, persistent=False)
         self.register_buffer("_vr_quad", quad, persistent=False)
+        if config.action_mode == "relative":
+            # Normalisation scales of the 14 joint positions and targets (saved: a checkpoint
+            # reloads without the dataset), see :meth:`_to_absolute`.
+            q_scale, a_scale = _relative_scales(config, kwargs.get("dataset_stats"))
+            self.register_buffer("rel_q_scale", q_scale)
+            self.register_buffer("rel_a_scale", a_scale)
         self._carry: Carry | None = None
         self._int8: Int8Step | None = None  # built at the first int8 select_action
 
@@ -273,7 +284,9 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         )
         prev = actions[:, :-1]
         prev = torch.where(act_pad[:, :-1, None], torch.zeros_like(prev), prev)
-        if self.training and self.config.prev_action_noise > 0:
+        if not self.config.prev_action_input:
+            prev = torch.zeros_like(prev)
+        elif self.training and self.config.prev_action_noise > 0:
             prev = prev + self.config.prev_action_noise * torch.randn_like(prev)
         # Pads come first (indices ≤ 0 only reach back before an episode's start): roll each
         # window left by its pad count so its real frames start at 0 with a fresh state.
@@ -316,9 +329,27 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         hist = ext.unfold(1, h, 1).flip(-1).transpose(-1, -2).reshape(b, t, h * FRAME_DIM)
         vr_prev = torch.cat([vr_prev0, vr[:, :-1]], dim=1)
         out, (hn, cn) = self.lstm(self._encode(vr, vr_prev, hist, task), hc)
-        mean = run_mlp(self.head, out)
-        new = Carry(ext[:, ext.shape[1] - (h - 1) :], vr[:, -1], hn, cn, mean[:, -1])
+        mean = self._to_absolute(run_mlp(self.head, out), state)
+        new = Carry(
+            ext[:, ext.shape[1] - (h - 1) :], vr[:, -1], hn, cn, self._next_prev(mean[:, -1])
+        )
         return mean, new
+
+    def _to_absolute(self, out: Tensor, state: Tensor) -> Tensor:
+        """The head's output (…, 28) → the normalised absolute action. ``absolute`` mode: as
+        it is. ``relative`` mode: the joint half r is an offset from the measured joints, q* = q +
+        (c_a − c_q) + s_rel·r, which in normalised units (x = c + s·x_n) is
+        a_n = (s_q·q_n + s_rel·r) / s_a; the torques are unchanged."""
+        if self.config.action_mode == "absolute":
+            return out
+        q_n = state[..., :N_JOINTS]
+        joints = self.rel_q_scale * q_n + self.config.relative_action_scale * out[..., :N_JOINTS]
+        return torch.cat([joints / self.rel_a_scale, out[..., N_JOINTS:]], dim=-1)
+
+    def _next_prev(self, mean: Tensor) -> Tensor:
+        """The previous-action input the next frame sees: ``mean``, or zeros when the config
+        leaves the previous action out of the inputs."""
+        return mean if self.config.prev_action_input else torch.zeros_like(mean)
 
     def _encode(self, vr: Tensor, vr_prev: Tensor, hist: Tensor, task: Tensor) -> Tensor:
         """Encoders and trunk: (…, 14), (…, 14), (…, H·56), (…, 6) → LSTM input (…, trunk)."""
@@ -370,12 +401,12 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             x, c = _lstm_cell(x, hs[layer], cs[layer], self.lstm, layer)
             h_out.append(x)
             c_out.append(c)
-        mean = run_mlp(self.head, x)
+        mean = self._to_absolute(run_mlp(self.head, x), state)
         if len(h_out) == 1:
             hn, cn = h_out[0][None], c_out[0][None]
         else:
             hn, cn = torch.stack(h_out), torch.stack(c_out)
-        new = Carry(ext[:, 1:], vr, hn, cn, mean)
+        new = Carry(ext[:, 1:], vr, hn, cn, self._next_prev(mean))
         return mean, new
 
     def _step_int8(
@@ -393,8 +424,9 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
                     "inference_dtype='float32'"
                 )
             self._int8 = Int8Step(self)
-        mean, (hist, hn, cn, last) = self._int8(vr, state, task, carry)
-        return mean, Carry(hist, vr, hn, cn, last)
+        out, (hist, hn, cn, _) = self._int8(vr, state, task, carry)
+        mean = self._to_absolute(out, state)
+        return mean, Carry(hist, vr, hn, cn, self._next_prev(mean))
 
     # ---------------------------------------------------------------- Gaussian head (PPO)
     @property
@@ -427,6 +459,24 @@ def _lstm_cell(x: Tensor, h: Tensor, c: Tensor, lstm: nn.LSTM, layer: int) -> tu
     s = torch.sigmoid(gates)
     c = torch.addcmul(s[:, n : 2 * n] * c, s[:, :n], torch.tanh(gates[:, 2 * n : 3 * n]))
     return s[:, 3 * n :] * torch.tanh(c), c
+
+
+def _relative_scales(config: TeleopLSTMConfig, dataset_stats: dict | None) -> tuple[Tensor, Tensor]:
+    """(14,) normalisation scales of the joint positions (``observation.state``) and the joint
+    targets (``action``), conditioned as the processors condition them; ones without statistics
+    (a checkpoint being loaded: the saved buffers replace them)."""
+    if dataset_stats is None:
+        return torch.ones(N_JOINTS), torch.ones(N_JOINTS)
+    from lerobot.configs import NormalizationMode
+
+    from .processor_teleop_lstm import affine_center_scale, condition_stats
+
+    stats = condition_stats(dataset_stats, config)
+    scales = []
+    for key, kind in ((OBS_STATE, "STATE"), (ACTION, "ACTION")):
+        mode = NormalizationMode(config.normalization_mapping[kind])
+        scales.append(torch.as_tensor(affine_center_scale(stats[key], mode)[1][:N_JOINTS]).float())
+    return scales[0], scales[1]
 
 
 def _gather_time(x: Tensor, idx: Tensor) -> Tensor:

@@ -1,16 +1,22 @@
 """Pre- and post-processors of ``teleop_lstm`` (found by LeRobot's factory by name).
 
-Pre: rename (none) → add a batch dimension to unbatched inputs → device → normalise
-``observation.state`` and ``action`` with the dataset statistics. ``observation.vr`` (metres, unit
+Pre: training windows (``fast_windows``: a training batch's sampled frames → windows from the
+in-memory dataset, :mod:`.windows`; rollout batches pass through) → rename (none) → add a batch
+dimension to unbatched inputs → device → normalise ``observation.state`` and ``action`` with the
+dataset statistics. ``observation.vr`` (metres, unit
 quaternions) and ``observation.task`` (one-hot, [0, 1] values) pass through in their own units.
 Post: unnormalise ``action`` → CPU.
 
 The statistics are conditioned once, here, and saved with the checkpoint: the scale of every
-dimension (std for MEAN_STD, max − min for MIN_MAX) is floored at ``config.min_std`` (resp.
-2 × ``min_std``) so that a dimension that never moved in the data (for instance the feed-forward
-torques of an IK+PD dataset, all zero) maps to 0 instead of dividing by ~0. Normalisation and
-unnormalisation use the same conditioned numbers, so they are exact inverses (up to LeRobot's
-``eps`` = 1e-8 in the denominator).
+dimension (std for MEAN_STD, half of max − min for MIN_MAX) is floored, so that a dimension that
+never moved in the data maps to 0 instead of dividing by ~0. The rule (:func:`scale_floor`): the
+joint positions, velocities and joint targets at ``config.min_std`` (rad, rad/s), the 14
+feed-forward torques of ``action`` at ``config.min_std_tau`` (N·m, default 0.5). The torque floor
+is a physical unit on purpose: with gravity-compensated demonstrations the wrist torques barely
+move (std ~0.01 N·m), and a scale that small would make one unit of a later Gaussian (PPO's
+exploration) a hundredth of a newton-metre; at 0.5 N·m a unit is a torque that moves the arm.
+Normalisation and unnormalisation use the same conditioned numbers, so they are exact inverses
+(up to LeRobot's ``eps`` = 1e-8 in the denominator).
 """
 
 from __future__ import annotations
@@ -34,8 +40,19 @@ from lerobot.processor.factory import make_policy_processor_pipelines
 from teleop_data.contract import ACTION, OBS_STATE
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
+from .windows import TeleopWindowStep
 
 NORMALISED_KEYS: tuple[str, ...] = (OBS_STATE, ACTION)
+N_JOINTS = 14
+
+
+def scale_floor(key: str, dim: int, config: TeleopLSTMConfig) -> np.ndarray:
+    """(dim,) floor of the normalisation scale of ``key``: ``min_std`` everywhere, except the
+    feed-forward torques of ``action`` (its last 14 entries), floored at ``min_std_tau`` N·m."""
+    floor = np.full(dim, config.min_std)
+    if key == ACTION:
+        floor[N_JOINTS:] = config.min_std_tau
+    return floor
 
 
 def _as_array(v: Any) -> np.ndarray:
@@ -59,11 +76,13 @@ def condition_stats(
         if key not in stats:
             continue
         s = {k: _as_array(v) for k, v in stats[key].items() if k in ("mean", "std", "min", "max")}
+        dim = next(iter(s.values())).shape[-1] if s else 0
+        floor = scale_floor(key, dim, config)
         if "std" in s:
-            s["std"] = np.maximum(s["std"], config.min_std)
+            s["std"] = np.maximum(s["std"], floor)
         if "min" in s and "max" in s:
             lo, hi = s["min"], s["max"]
-            half = np.maximum((hi - lo) / 2.0, config.min_std)
+            half = np.maximum((hi - lo) / 2.0, floor)
             mid = (hi + lo) / 2.0
             s["min"], s["max"] = mid - half, mid + half
         mode = NormalizationMode(
@@ -92,6 +111,7 @@ def make_teleop_lstm_pre_post_processors(
     features = {**config.input_features, **config.output_features}
     return make_policy_processor_pipelines(
         input_steps=[
+            *([TeleopWindowStep(train_window=config.train_window)] if config.fast_windows else []),
             RenameObservationsProcessorStep(rename_map={}),
             AddBatchDimensionProcessorStep(),
             DeviceProcessorStep(device=config.device),
@@ -111,3 +131,13 @@ def make_teleop_lstm_pre_post_processors(
             DeviceProcessorStep(device="cpu"),
         ],
     )
+
+
+def affine_center_scale(
+    stats: dict[str, np.ndarray], mode: NormalizationMode
+) -> tuple[np.ndarray, np.ndarray]:
+    """(center, scale) of conditioned statistics: x = center + scale · x_normalised (MEAN_STD:
+    mean and std; MIN_MAX: the middle and half the range, LeRobot mapping [min, max] → [−1, 1])."""
+    if NormalizationMode(mode) is NormalizationMode.MEAN_STD:
+        return stats["mean"], stats["std"]
+    return (stats["max"] + stats["min"]) / 2.0, (stats["max"] - stats["min"]) / 2.0
