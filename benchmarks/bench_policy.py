@@ -160,7 +160,7 @@ def bench_training(root: Path, repo_id: str, meta, batch_size: int, steps: int) 
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 
     torch.manual_seed(0)
-    cfg = _config()
+    cfg = _config(fast_windows=False)  # LeRobot's own windows (bench_bc_data: the fast path)
     ds = LeRobotDataset(repo_id, root=root, delta_timestamps=resolve_delta_timestamps(cfg, meta))
     pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
     policy = TeleopLSTMPolicy(cfg).train()

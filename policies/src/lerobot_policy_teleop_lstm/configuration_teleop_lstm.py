@@ -117,7 +117,9 @@ class TeleopLSTMConfig(PreTrainedConfig):
     # q* = q + (c_action − c_state) + relative_action_scale · r, added back inside the model, so
     # select_action, the processors and PPO still see absolute normalised targets).
     action_mode: str = "absolute"
-    relative_action_scale: float = 0.05  # rad per unit of the relative output
+    # rad per unit of the relative output: the spread of q* − q in gravity-compensated IK+PD
+    # demonstrations is 0.006–0.018 rad a joint (docs/design.md, BC).
+    relative_action_scale: float = 0.01
     # The previous action among the proprioception inputs (False: always zero, train and rollout).
     prev_action_input: bool = True
 

@@ -236,7 +236,9 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         self, batch: dict[str, Tensor], reduction: str = "mean"
     ) -> tuple[Tensor, dict[str, float]]:
         """BC loss on a batch of windows: L2 between the mean and the dataset action, averaged
-        over the 28 dimensions and the valid frames (not padded, not burn-in).
+        over the 28 dimensions and the valid frames (not padded, not burn-in); in ``relative``
+        mode the joint half is measured in units of the relative output (``relative_action_scale``
+        rad), as if the dataset's actions were normalised as offsets from the measured joints.
 
         ``batch``: ``observation.{vr,state,task}`` (B, T, ·), ``action`` (B, T + 1, 28) and the
         ``*_is_pad`` masks from LeRobot's delta indices. ``reduction="none"`` gives the loss per
@@ -245,6 +247,11 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         mean, valid = self.sequence_outputs(batch)
         target = batch[ACTION][:, 1:]
         err = (mean - target).square()  # (B, T, 28)
+        if self.config.action_mode == "relative":
+            # The joint error in units of the relative output r (see _to_absolute): a_n errs by
+            # s_rel/s_a per unit of r, so weighting by (s_a/s_rel)² makes the loss the L2 of r.
+            w_q = (self.rel_a_scale / self.config.relative_action_scale).square()
+            err = torch.cat([err[..., :N_JOINTS] * w_q, err[..., N_JOINTS:]], dim=-1)
         w = valid.to(err.dtype)
         per_frame = err.mean(-1)
         n = w.sum().clamp_min(1.0)
