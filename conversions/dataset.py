@@ -215,7 +215,7 @@ def provenance_record(
         "fps": fps,
         "duration_s": round(piece.n_frames / fps, 9),
         "filled_frames": piece.filled,
-        "recorder_dropped_ticks": int(info.summary.get("dropped_ticks", 0) or 0),
+        "recorder_dropped_ticks": info.episode_summary.dropped_ticks,
         "dynamics_source": dynamics_source,
     }
 
@@ -369,19 +369,64 @@ def convert_sessions(
         return _convert_locked(files, where, root, config, report, say, t_start)
 
 
-def _convert_locked(
-    files: list[Path],
-    where: str,
-    root: Path,
-    config: ConvertConfig,
-    report: ConversionReport,
-    say: Callable[[str], None],
-    t_start: float,
-) -> ConversionReport:
-    from tqdm import tqdm
+@dataclass
+class _Build:
+    """A conversion under way: the dataset being built in ``tmp`` (``ds``: its writer, opened
+    at the first episode to add), the provenance of what it held (``existing``) and of what
+    was added, and the next episode index."""
 
-    fps = config.resample.fps
-    cleanup_stale(root, say)
+    root: Path
+    tmp: Path
+    config: ConvertConfig
+    appending: bool
+    existing: list[dict]
+    features: dict
+    ds: object | None = None
+    added: list[dict] = field(default_factory=list)
+    next_index: int = 0
+
+    @property
+    def fps(self) -> int:
+        return self.config.resample.fps
+
+    def open_writer(self):
+        """The writer, created (or resumed on a copy of the dataset) at the first call."""
+        if self.ds is None:
+            writer_cls = DatasetWriter if self.config.writer == "direct" else _LeRobotWriter
+            if self.tmp.exists():
+                shutil.rmtree(self.tmp)
+            if self.appending:
+                shutil.copytree(self.root, self.tmp, symlinks=True)
+                self.ds = writer_cls.resume(self.tmp, self.config.repo_id)
+            else:
+                self.ds = writer_cls.create(
+                    self.tmp, self.config.repo_id, self.fps, self.features, ROBOT_TYPE
+                )
+        return self.ds
+
+    def abandon(self) -> None:
+        """After a failure: close the writer (its error is secondary) and drop ``tmp``."""
+        if self.ds is not None:
+            try:
+                self.ds.finalize()
+            except Exception:  # the original error matters more
+                pass
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+@dataclass(frozen=True)
+class _Selected:
+    """An episode file chosen for conversion, read and cut into pieces."""
+
+    path: Path
+    info: EpisodeInfo
+    prompt: str
+    pieces: EpisodePieces
+    dynamics_source: str
+
+
+def _open_target(root: Path, config: ConvertConfig) -> tuple[bool, list[dict]]:
+    """Check what is at ``root``: whether the conversion appends to it, and its provenance."""
     exists = root.exists()
     is_dataset = (root / INFO_FILE).is_file()
     if exists and not (config.append or config.overwrite):
@@ -395,129 +440,186 @@ def _convert_locked(
             "--root (it is left untouched)"
         )
     appending = config.append and is_dataset
-    existing: list[dict] = []
-    if appending:
-        _check_compatible(root, _read_info_json(root), fps)
-        existing = load_provenance(root)
-    known = {r["sha256"]: r["source_path"] for r in existing}
-    seen: dict[str, Path] = {}
-
-    features = dataset_features()
-    tmp = root.with_name(f"{root.name}.tmp-{os.getpid()}")
-    ds = None
-    added: list[dict] = []
-    next_index = len(existing)
-    if appending and next_index != int(_read_info_json(root).get("total_episodes", 0)):
+    if not appending:
+        return False, []
+    _check_compatible(root, _read_info_json(root), config.resample.fps)
+    existing = load_provenance(root)
+    if len(existing) != int(_read_info_json(root).get("total_episodes", 0)):
         raise ConversionError(
-            f"{root / PROVENANCE_FILE} lists {next_index} episodes but the dataset has "
+            f"{root / PROVENANCE_FILE} lists {len(existing)} episodes but the dataset has "
             f"{_read_info_json(root).get('total_episodes')}: it was edited by another tool; "
             "rebuild it with --overwrite"
         )
-    writer_cls = DatasetWriter if config.writer == "direct" else _LeRobotWriter
+    return True, existing
+
+
+def _select(
+    path: Path,
+    config: ConvertConfig,
+    known: dict[str, str],
+    seen: dict[str, Path],
+    report: ConversionReport,
+) -> _Selected | None:
+    """Read ``path`` and cut it into pieces, or note in ``report`` why it is skipped (None).
+    Raises RecordingError or ValueError for a file that cannot be read."""
+    data = read_bytes(path)
+    info = read_info(path, data)
+    if info.sha256 in known:
+        report.skipped.append(Skipped(path, f"already in the dataset (as {known[info.sha256]})"))
+        return None
+    if info.sha256 in seen:
+        report.skipped.append(Skipped(path, f"same content as {seen[info.sha256]}"))
+        return None
+    seen[info.sha256] = path
+    reason = _selection_reason(info, config)
+    if reason is not None:
+        report.skipped.append(Skipped(path, reason))
+        return None
+    if not info.task:
+        raise RecordingError(path, "its episode metadata names no task: not a record-session file?")
+    prompt = task_prompt(info.task)
+    rec = read_episode(path, controller=False, logs=False, targets=False, data=data, info=info)
+    dyn, dyn_source = episode_dynamics(rec)
+    pieces = build_pieces(rec, config.resample, dyn)
+    return _Selected(path, info, prompt, pieces, dyn_source)
+
+
+def _select_or_skip(
+    path: Path,
+    config: ConvertConfig,
+    known: dict[str, str],
+    seen: dict[str, Path],
+    report: ConversionReport,
+    say: Callable[[str], None],
+) -> _Selected | None:
+    """:func:`_select`, with unreadable files skipped (``--skip-bad``) or raised as
+    RecordingError, and the resampler's messages passed on."""
+    try:
+        sel = _select(path, config, known, seen, report)
+    except (RecordingError, ValueError) as e:
+        err = e if isinstance(e, RecordingError) else RecordingError(path, str(e))
+        if not config.skip_bad:
+            raise err from e
+        report.skipped.append(Skipped(path, f"unreadable: {err.problem}"))
+        say(f"skipped {err}")
+        return None
+    if sel is None:
+        return None
+    for m in sel.pieces.messages:
+        report.messages.append(m)
+        say(m)
+    if not sel.pieces.pieces:
+        report.skipped.append(Skipped(path, "no piece long enough after the gaps"))
+        return None
+    return sel
+
+
+def _add_pieces(build: _Build, sel: _Selected, report: ConversionReport) -> None:
+    """Write each piece of ``sel`` as a dataset episode and note its provenance."""
+    ds = build.open_writer()
+    fps = build.fps
+    for k, piece in enumerate(sel.pieces.pieces):
+        ds.add_episode({name: piece.frames[name] for name in build.features}, sel.prompt)
+        build.added.append(
+            provenance_record(
+                sel.info, sel.path, sel.pieces, k, build.next_index, fps, sel.dynamics_source
+            )
+        )
+        build.next_index += 1
+        report.recorded_s += piece.n_frames / fps
+
+
+def _nothing_added(
+    build: _Build, where: str, report: ConversionReport, say: Callable[[str], None]
+) -> ConversionReport:
+    """No episode was added: an unchanged dataset when appending, else an error that counts
+    the reasons."""
+    if build.appending:
+        meta = _read_info_json(build.root)
+        report.total_episodes = int(meta.get("total_episodes", 0))
+        report.total_frames = int(meta.get("total_frames", 0))
+        say(f"nothing new to add; {build.root} is unchanged")
+        return report
+    counts: dict[str, int] = {}
+    for s in report.skipped:
+        key = s.reason.split(":")[0].split(" (")[0]
+        counts[key] = counts.get(key, 0) + 1
+    detail = "; ".join(f"{n} {k}" for k, n in counts.items())
+    raise ConversionError(f"no episodes to convert in {where} ({detail})")
+
+
+def _finish_and_swap(build: _Build) -> None:
+    """Finalize the dataset, write its provenance, check its counts and rename it into place
+    (``tmp`` removed on any failure, the old dataset untouched)."""
+    root, tmp = build.root, build.tmp
+    try:
+        build.ds.finalize()
+        records = build.existing + build.added
+        write_provenance(tmp, records)
+        meta = _read_info_json(tmp)
+        want_frames = sum(r["frames"] for r in records)
+        if (
+            int(meta.get("total_episodes", -1)) != build.next_index
+            or int(meta.get("total_frames", -1)) != want_frames
+        ):
+            raise ConversionError(
+                f"the written dataset holds {meta.get('total_episodes')} episodes and "
+                f"{meta.get('total_frames')} frames, expected {build.next_index} and "
+                f"{want_frames}; nothing was changed at {root}"
+            )
+        _swap_into_place(tmp, root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _convert_locked(
+    files: list[Path],
+    where: str,
+    root: Path,
+    config: ConvertConfig,
+    report: ConversionReport,
+    say: Callable[[str], None],
+    t_start: float,
+) -> ConversionReport:
+    """The conversion, with the lock held: check the target, select and read each file, write
+    its pieces into a temporary dataset, then finalize, verify and swap it into place."""
+    from tqdm import tqdm
+
+    cleanup_stale(root, say)
+    appending, existing = _open_target(root, config)
+    build = _Build(
+        root=root,
+        tmp=root.with_name(f"{root.name}.tmp-{os.getpid()}"),
+        config=config,
+        appending=appending,
+        existing=existing,
+        features=dataset_features(),
+        next_index=len(existing),
+    )
+    known = {r["sha256"]: r["source_path"] for r in existing}
+    seen: dict[str, Path] = {}
     with quiet_lerobot():
         try:
             bar = tqdm(
                 files, desc="converting", unit="episode", disable=not config.progress, leave=False
             )
             for path in bar:
-                try:
-                    data = read_bytes(path)
-                    info = read_info(path, data)
-                    if info.sha256 in known:
-                        report.skipped.append(
-                            Skipped(path, f"already in the dataset (as {known[info.sha256]})")
-                        )
-                        continue
-                    if info.sha256 in seen:
-                        report.skipped.append(Skipped(path, f"same content as {seen[info.sha256]}"))
-                        continue
-                    seen[info.sha256] = path
-                    reason = _selection_reason(info, config)
-                    if reason is not None:
-                        report.skipped.append(Skipped(path, reason))
-                        continue
-                    if not info.task:
-                        raise RecordingError(
-                            path, "its episode metadata names no task: not a record-session file?"
-                        )
-                    prompt = task_prompt(info.task)
-                    rec = read_episode(
-                        path, controller=False, logs=False, targets=False, data=data, info=info
-                    )
-                    dyn, dyn_source = episode_dynamics(rec)
-                    pieces = build_pieces(rec, config.resample, dyn)
-                except (RecordingError, ValueError) as e:
-                    err = e if isinstance(e, RecordingError) else RecordingError(path, str(e))
-                    if not config.skip_bad:
-                        raise err from e
-                    report.skipped.append(Skipped(path, f"unreadable: {err.problem}"))
-                    say(f"skipped {err}")
-                    continue
-                for m in pieces.messages:
-                    report.messages.append(m)
-                    say(m)
-                if not pieces.pieces:
-                    report.skipped.append(Skipped(path, "no piece long enough after the gaps"))
-                    continue
-                if ds is None:
-                    if tmp.exists():
-                        shutil.rmtree(tmp)
-                    if appending:
-                        shutil.copytree(root, tmp, symlinks=True)
-                        ds = writer_cls.resume(tmp, config.repo_id)
-                    else:
-                        ds = writer_cls.create(tmp, config.repo_id, fps, features, ROBOT_TYPE)
-                for k, piece in enumerate(pieces.pieces):
-                    ds.add_episode({name: piece.frames[name] for name in features}, prompt)
-                    added.append(
-                        provenance_record(info, path, pieces, k, next_index, fps, dyn_source)
-                    )
-                    next_index += 1
-                    report.recorded_s += piece.n_frames / fps
-                bar.set_postfix(added=len(added))
+                sel = _select_or_skip(path, config, known, seen, report, say)
+                if sel is not None:
+                    _add_pieces(build, sel, report)
+                    bar.set_postfix(added=len(build.added))
         except BaseException:
-            if ds is not None:
-                try:
-                    ds.finalize()
-                except Exception:  # the original error matters more
-                    pass
-            shutil.rmtree(tmp, ignore_errors=True)
+            build.abandon()
             raise
-        if ds is None:  # nothing to add
-            if appending:
-                meta = _read_info_json(root)
-                report.total_episodes = int(meta.get("total_episodes", 0))
-                report.total_frames = int(meta.get("total_frames", 0))
-                say(f"nothing new to add; {root} is unchanged")
-                report.wall_s = time.perf_counter() - t_start
-                return report
-            counts: dict[str, int] = {}
-            for s in report.skipped:
-                key = s.reason.split(":")[0].split(" (")[0]
-                counts[key] = counts.get(key, 0) + 1
-            detail = "; ".join(f"{n} {k}" for k, n in counts.items())
-            raise ConversionError(f"no episodes to convert in {where} ({detail})")
-        try:
-            ds.finalize()
-            write_provenance(tmp, existing + added)
-            meta = _read_info_json(tmp)
-            want_frames = sum(r["frames"] for r in existing + added)
-            if (
-                int(meta.get("total_episodes", -1)) != next_index
-                or int(meta.get("total_frames", -1)) != want_frames
-            ):
-                raise ConversionError(
-                    f"the written dataset holds {meta.get('total_episodes')} episodes and "
-                    f"{meta.get('total_frames')} frames, expected {next_index} and {want_frames}; "
-                    f"nothing was changed at {root}"
-                )
-            _swap_into_place(tmp, root)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-    report.added = added
+        if build.ds is None:
+            report = _nothing_added(build, where, report, say)
+            report.wall_s = time.perf_counter() - t_start
+            return report
+        _finish_and_swap(build)
+    report.added = build.added
     report.changed = True
-    report.total_episodes = next_index
-    report.total_frames = sum(r["frames"] for r in existing + added)
+    report.total_episodes = build.next_index
+    report.total_frames = sum(r["frames"] for r in existing + build.added)
     report.wall_s = time.perf_counter() - t_start
     return report

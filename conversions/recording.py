@@ -45,6 +45,7 @@ from teleop_data.schemas import (
     TOPIC_WRENCH,
     v1,
 )
+from teleop_data.schemas.summary import EpisodeSummary
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CONTROL_DT = 0.02
@@ -186,22 +187,26 @@ class EpisodeInfo:
         return self.episode.get("controller", "")
 
     @property
+    def episode_summary(self) -> EpisodeSummary:
+        """The ``episode_summary`` record as typed values (defaults where it has none)."""
+        return EpisodeSummary.from_metadata(self.summary)
+
+    @property
     def outcome(self) -> str:
         """``save``, ``discard``, ``timeout``, ``interrupted`` or ``incomplete`` (no summary)."""
-        return self.summary.get("outcome", "incomplete")
+        return self.episode_summary.outcome
 
     @property
     def marked(self) -> str | None:
-        m = self.summary.get("marked")
-        return None if m in (None, "", "None") else m
+        return self.episode_summary.marked
 
     @property
     def success(self) -> bool:
-        return self.summary.get("success") == "True"
+        return self.episode_summary.success
 
     @property
     def recovered(self) -> bool:
-        return self.recovery is not None or self.summary.get("recovered") == "True"
+        return self.recovery is not None or self.episode_summary.recovered
 
     @property
     def failed(self) -> bool:

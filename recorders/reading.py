@@ -19,6 +19,7 @@ from teleop_data.schemas import (
     METADATA_SUMMARY,
     decode,
 )
+from teleop_data.schemas.summary import EpisodeSummary
 
 
 @dataclass
@@ -110,7 +111,7 @@ def entry_from_file(path: Path) -> EpisodeEntry:
             return default
 
     force = json.loads(ep.get("force", "{}") or "{}")
-    marked = summ.get("marked") or None
+    summary = EpisodeSummary.from_metadata(summ)
     return EpisodeEntry(
         file=path.name,
         index=index if index is not None else -1,
@@ -119,17 +120,17 @@ def entry_from_file(path: Path) -> EpisodeEntry:
         controller=ep.get("controller", ""),
         input=ep.get("input", ""),
         force_n=float(force.get("magnitude_n", 0.0)),
-        outcome=summ.get("outcome", "incomplete"),
-        marked=None if marked in (None, "None", "") else marked,
-        success=summ.get("success") == "True",
-        duration_s=num(summ, "duration_s", float, 0.0),
-        ticks=num(summ, "ticks", int, 0),
-        messages=num(summ, "messages", int, 0),
-        drops=num(summ, "dropped_ticks", int, 0),
-        recovered=summ.get("recovered") == "True",
+        outcome=summary.outcome,
+        marked=summary.marked,
+        success=summary.success,
+        duration_s=summary.duration_s,
+        ticks=summary.ticks,
+        messages=summary.messages or 0,
+        drops=summary.dropped_ticks,
+        recovered=summary.recovered,
         bytes=path.stat().st_size,
         sha256=sha256_file(path),
         model_hash=ep.get("model_hash", ""),
         started_at=ep.get("started_at", ""),
-        wall_s=num(summ, "wall_s", float, None),
+        wall_s=summary.wall_s,
     )

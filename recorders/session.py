@@ -19,10 +19,11 @@ import platform
 import signal
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
@@ -41,6 +42,11 @@ from recorders.storage import (
 from recorders.viewer import ViewerMirror, display_available
 from teleop_data.contract import validate_task
 from teleop_data.schemas import RECORDING_FORMAT, SCHEMA_PACKAGE, TOPIC_SCHEMAS
+from teleop_data.schemas.summary import EpisodeSummary
+
+if TYPE_CHECKING:  # imported lazily at run time: the loop loads MuJoCo
+    from teleop_data.loop import TeleopLoop, TickRecord
+    from teleop_data.sim import TeleopSim
 
 SAFETY_LOGGER = "teleop_data.safety"
 
@@ -127,6 +133,45 @@ class RecordingController:
 
     def sync(self, q_command: np.ndarray) -> None:
         self.inner.sync(q_command)
+
+
+@dataclass(frozen=True)
+class EpisodeContext:
+    """What every episode of a session shares: the output folder, the loop and its sim, the
+    recording controller, the recorder, the session's and the per-session part of the
+    episode's metadata records (``common``), and how the loop runs: ``realtime`` paces it to
+    the wall clock, ``viewer`` mirrors it (or None), ``term`` reads the terminal's keys,
+    ``on_tick(record)`` returns the input's (level, text) feedback lines (or None)."""
+
+    out: Path
+    loop: TeleopLoop
+    sim: TeleopSim
+    controller: RecordingController
+    recorder: Recorder
+    session_meta: dict[str, str]
+    common: dict[str, str]
+    realtime: bool
+    viewer: ViewerMirror | None
+    term: TerminalKeys
+    on_tick: Callable[[TickRecord], Iterable[tuple[str, str]]] | None = None
+
+
+@dataclass
+class _EpisodeRun:
+    """One episode's running counters (``wall0``: monotonic s at its start)."""
+
+    k: int
+    index: int
+    seed: int
+    started_at: str
+    model_hash: str
+    state_every: int  # ticks between MujocoState snapshots
+    wall0: float
+    ticks: int = 0
+    success_seen: bool = False
+    held_prev: bool = False
+    stopped: str | None = None
+    next_viewer_sync: float = 0.0
 
 
 @dataclass
@@ -320,6 +365,19 @@ class RecordSession:
         term = TerminalKeys(
             lambda ch: keys.press(TERMINAL_KEYS[ch]) if ch in TERMINAL_KEYS else None
         )
+        ctx = EpisodeContext(
+            out=out,
+            loop=loop,
+            sim=sim,
+            controller=controller,
+            recorder=recorder,
+            session_meta=session_meta,
+            common=common,
+            realtime=bool(cfg.realtime or binding.human),
+            viewer=viewer,
+            term=term,
+            on_tick=binding.on_tick,
+        )
         try:
             if keys is not None:
                 term.__enter__()
@@ -328,21 +386,7 @@ class RecordSession:
                 if self._stop is not None:
                     break
                 index = manifest.next_index()
-                entry = self._episode(
-                    k,
-                    index,
-                    out,
-                    loop,
-                    sim,
-                    controller,
-                    recorder,
-                    session_meta,
-                    common,
-                    realtime=cfg.realtime or binding.human,
-                    viewer=viewer,
-                    term=term,
-                    on_tick=binding.on_tick,
-                )
+                entry = self._episode(ctx, k, index)
                 manifest.upsert(entry)
                 manifest.save()
                 result.episodes.append(entry)
@@ -367,151 +411,169 @@ class RecordSession:
                 f"--viewer: cannot open MuJoCo's viewer ({e}); run without it"
             ) from e
 
-    def _episode(
-        self,
-        k: int,
-        index: int,
-        out: Path,
-        loop,
-        sim,
-        controller: RecordingController,
-        recorder: Recorder,
-        session_meta: dict[str, str],
-        common: dict[str, str],
-        *,
-        realtime: bool,
-        viewer,
-        term: TerminalKeys,
-        on_tick=None,
-    ) -> EpisodeEntry:
+    def _episode(self, ctx: EpisodeContext, k: int, index: int) -> EpisodeEntry:
+        """Record episode ``k`` of the session (file number ``index``): begin, tick until the
+        operator, the task's time limit or a stop ends it, finish and describe it."""
+        run = self._begin_episode(ctx, k, index)
+        while True:
+            if self._stop is not None:
+                run.stopped = self._stop
+                break
+            rec = ctx.loop.tick()
+            # Paced to the wall clock a full queue drops (counted); unpaced the loop waits.
+            ctx.recorder.tick(rec, ctx.controller.last, wait=not ctx.realtime)
+            run.ticks += 1
+            self._record_tick_side_channels(ctx, run, rec)
+            if run.ticks % 50 == 0 and not self._disk_ok(ctx):
+                run.stopped = self._stop
+                break
+            now = time.monotonic()
+            self._show_status(ctx, run, now)
+            ctx.term.poll()
+            if ctx.viewer is not None and now >= run.next_viewer_sync:
+                ctx.viewer.show(ctx.sim.data)
+                run.next_viewer_sync = now + 1 / 60
+            if ctx.realtime:
+                _pace(run.wall0, ctx.sim.t)
+            if ctx.loop.done:
+                break
+        return self._finish_episode(ctx, run)
+
+    def _begin_episode(self, ctx: EpisodeContext, k: int, index: int) -> _EpisodeRun:
+        """Reset the loop with the episode's seed and open its file (metadata, model, state)."""
         from teleop_data.robot import CONTROL_DT, model_hash
 
         cfg = self.config
         seed = cfg.seed + k
         started_at = utc_now()
-        layout = loop.reset(seed)
-        mhash = model_hash(sim.model)  # after the reset: tasks may change the model per episode
-        part = out / (episode_name(index) + ".part")
+        layout = ctx.loop.reset(seed)
+        mhash = model_hash(ctx.sim.model)  # after the reset: tasks may change the model
+        part = ctx.out / (episode_name(index) + ".part")
         episode_meta = {
             "index": str(index),
             "seed": str(seed),
             "model_hash": mhash,
             "layout": _json(layout),
             "started_at": started_at,
-            **common,
+            **ctx.common,
         }
+        sim, recorder = ctx.sim, ctx.recorder
         recorder.begin_episode(
-            part, index, sim.model, sim.data, cfg.controller, session_meta, episode_meta, sim.t
+            part, index, sim.model, sim.data, cfg.controller, ctx.session_meta, episode_meta, sim.t
         )
-        recorder.event("start", sim.t, detail=f"seed {seed}; input {common['input']}")
+        recorder.event("start", sim.t, detail=f"seed {seed}; input {ctx.common['input']}")
         recorder.log("info", f"episode {index}: {cfg.task}, seed {seed}, {cfg.controller}", sim.t)
-        state_every = max(1, round(cfg.state_every_s / CONTROL_DT))
-        free_floor = int(cfg.min_free_mb * 2**20) // 4
-        wall0 = time.monotonic()
-        ticks = 0
-        success_seen = False
-        held_prev = False
-        stopped: str | None = None
-        next_viewer_sync = 0.0
-        while True:
-            if self._stop is not None:
-                stopped = self._stop
-                break
-            rec = loop.tick()
-            # Paced to the wall clock a full queue drops (counted); unpaced the loop waits.
-            recorder.tick(rec, controller.last, wait=not realtime)
-            ticks += 1
-            if on_tick is not None:  # the input's feedback (webxr: haptics, status, latency)
-                for level, text in on_tick(rec):
-                    recorder.log(level, text, rec.t)
-            for e in rec.events:
-                recorder.event(e, rec.t, source="operator", tick=ticks - 1)
-            if rec.success and not success_seen:
-                success_seen = True
-                recorder.event("success_detected", rec.t, source="detector", tick=ticks - 1)
-            held = bool(rec.held[0] or rec.held[1])
-            if held != held_prev:
-                text = ("hold: " + "; ".join(rec.reasons)) if held else "hold released"
-                recorder.log("warning" if held else "info", text, rec.t)
-                held_prev = held
-            if ticks % state_every == 0:
-                recorder.state(sim.t)
-            if ticks % 50 == 0:
-                recorder.check()
-                if free_bytes(out) < free_floor:
-                    stopped = self._stop = "low disk space"
-                    self.status.message(
-                        f"stopping: less than {free_floor / 2**20:.0f} MiB free in {out}"
-                    )
-                    break
-            now = time.monotonic()
-            if self.status.due():
-                h = recorder.health()
-                self.status.update(
-                    f"episode {k + 1}/{cfg.episodes} #{index:06d}  t={sim.t:6.2f} s  "
-                    f"ticks {ticks}  {sim.t / max(now - wall0, 1e-9):5.1f}× real time  "
-                    f"queue {h['depth']}/{h['capacity']}  drops {h['episode_dropped']}  "
-                    f"written {human_bytes(h['bytes'])}"
-                )
-            term.poll()
-            if viewer is not None and now >= next_viewer_sync:
-                viewer.show(sim.data)
-                next_viewer_sync = now + 1 / 60
-            if realtime:
-                delay = wall0 + sim.t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            if loop.done:
-                break
-        st = loop.status
-        if stopped is not None:
+        return _EpisodeRun(
+            k=k,
+            index=index,
+            seed=seed,
+            started_at=started_at,
+            model_hash=mhash,
+            state_every=max(1, round(cfg.state_every_s / CONTROL_DT)),
+            wall0=time.monotonic(),
+        )
+
+    def _record_tick_side_channels(self, ctx: EpisodeContext, run: _EpisodeRun, rec) -> None:
+        """Everything a tick adds beside itself: the input's feedback, the operator's events,
+        the first detected success, safety holds as they start and end, state snapshots."""
+        recorder, tick = ctx.recorder, run.ticks - 1
+        if ctx.on_tick is not None:  # the input's feedback (webxr: haptics, status, latency)
+            for level, text in ctx.on_tick(rec):
+                recorder.log(level, text, rec.t)
+        for e in rec.events:
+            recorder.event(e, rec.t, source="operator", tick=tick)
+        if rec.success and not run.success_seen:
+            run.success_seen = True
+            recorder.event("success_detected", rec.t, source="detector", tick=tick)
+        held = bool(rec.held[0] or rec.held[1])
+        if held != run.held_prev:
+            text = ("hold: " + "; ".join(rec.reasons)) if held else "hold released"
+            recorder.log("warning" if held else "info", text, rec.t)
+            run.held_prev = held
+        if run.ticks % run.state_every == 0:
+            recorder.state(ctx.sim.t)
+
+    def _disk_ok(self, ctx: EpisodeContext) -> bool:
+        """Check the writer, and stop the session (False) when the disk is nearly full."""
+        ctx.recorder.check()
+        free_floor = int(self.config.min_free_mb * 2**20) // 4
+        if free_bytes(ctx.out) >= free_floor:
+            return True
+        self._stop = "low disk space"
+        self.status.message(f"stopping: less than {free_floor / 2**20:.0f} MiB free in {ctx.out}")
+        return False
+
+    def _show_status(self, ctx: EpisodeContext, run: _EpisodeRun, now: float) -> None:
+        if not self.status.due():
+            return
+        h = ctx.recorder.health()
+        t = ctx.sim.t
+        self.status.update(
+            f"episode {run.k + 1}/{self.config.episodes} #{run.index:06d}  t={t:6.2f} s  "
+            f"ticks {run.ticks}  {t / max(now - run.wall0, 1e-9):5.1f}× real time  "
+            f"queue {h['depth']}/{h['capacity']}  drops {h['episode_dropped']}  "
+            f"written {human_bytes(h['bytes'])}"
+        )
+
+    def _finish_episode(self, ctx: EpisodeContext, run: _EpisodeRun) -> EpisodeEntry:
+        """The closing events and summary; the file finished and entered as a manifest entry."""
+        cfg, sim, recorder = self.config, ctx.sim, ctx.recorder
+        st = ctx.loop.status
+        if run.stopped is not None:
             outcome = "interrupted"
-            recorder.event("interrupted", sim.t, detail=stopped)
+            recorder.event("interrupted", sim.t, detail=run.stopped)
         elif st.outcome is not None:
             outcome = st.outcome
         else:
             outcome = "timeout"
             recorder.event("timeout", sim.t, detail=f"max_duration_s {sim.task.max_duration_s}")
         recorder.event("end", sim.t, detail=outcome)
-        wall = time.monotonic() - wall0
+        wall = time.monotonic() - run.wall0
         h = recorder.health()
-        summary = {
-            "outcome": outcome,
-            "marked": str(st.marked),
-            "success": str(bool(st.success)),
-            "ticks": str(ticks),
-            "duration_s": f"{sim.t:.6f}",
-            "dropped_ticks": str(h["episode_dropped"]),
-            "dropped_session": str(h["dropped"]),
-            "events": _json([[t, e] for t, e in st.events]),
-            "wall_s": f"{wall:.3f}",
-            "recovered": "False",
-            "stopped_by": stopped or "",
-        }
-        res = recorder.end_episode(summary)
+        summary = EpisodeSummary(
+            outcome=outcome,
+            marked=st.marked,
+            success=bool(st.success),
+            ticks=run.ticks,
+            duration_s=float(sim.t),
+            dropped_ticks=int(h["episode_dropped"]),
+            dropped_session=int(h["dropped"]),
+            events=tuple((t, e) for t, e in st.events),
+            wall_s=wall,
+            recovered=False,
+            stopped_by=run.stopped or "",
+        )
+        res = recorder.end_episode(summary.to_metadata())
         path = Path(res["path"])
         return EpisodeEntry(
             file=path.name,
-            index=index,
+            index=run.index,
             task=cfg.task,
-            seed=seed,
+            seed=run.seed,
             controller=cfg.controller,
-            input=common["input"],
+            input=ctx.common["input"],
             force_n=float(cfg.force_n),
             outcome=outcome,
             marked=st.marked,
             success=bool(st.success),
             duration_s=round(float(sim.t), 6),
-            ticks=ticks,
+            ticks=run.ticks,
             messages=int(res["messages"]),
             drops=h["episode_dropped"],
             recovered=False,
             bytes=int(res["bytes"]),
             sha256=sha256_file(path),
-            model_hash=mhash,
-            started_at=started_at,
+            model_hash=run.model_hash,
+            started_at=run.started_at,
             wall_s=round(wall, 3),
         )
+
+
+def _pace(wall0: float, sim_t: float) -> None:
+    """Sleep until the wall clock (monotonic s since ``wall0``) catches up with ``sim_t`` s."""
+    delay = wall0 + sim_t - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
 
 
 __all__ = [

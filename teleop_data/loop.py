@@ -7,14 +7,14 @@ recorder observes each :class:`TickRecord` and never feeds anything back.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
 from teleop_data.controllers import Controller
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
-from teleop_data.safety import SafetyConfig, SafetyLayer
+from teleop_data.safety import InputVerdict, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState, TeleopSim
 from teleop_data.vr_input import BimanualClutch, ButtonEdges, ClutchConfig, ControllerFrame
 
@@ -62,6 +62,18 @@ class TickRecord:
     success: bool  # success condition held long enough (latched)
 
 
+class PendingTick(NamedTuple):
+    """What :meth:`TeleopLoop.observe` saw, kept for :meth:`TeleopLoop.apply` of the same
+    tick. ``obs`` stays last (callers read ``loop._pending[-1]``)."""
+
+    t: float  # s, sim time at the start of the tick
+    frames: list[ControllerFrame]  # frames that arrived during the tick, oldest first
+    events: list[str]  # episode controls pressed during the tick ("save", "discard", ...)
+    engaged: np.ndarray  # (2,) bool, clutch engaged per arm
+    verdict: InputVerdict  # the safety layer's check of the targets
+    obs: Observation  # what the controller acts on
+
+
 @dataclass
 class EpisodeStatus:
     success: bool = False
@@ -92,7 +104,7 @@ class TeleopLoop:
         self.status = EpisodeStatus()
         self._frame_time: float | None = None
         self._grippers = np.zeros(2)
-        self._pending: tuple | None = None
+        self._pending: PendingTick | None = None
 
     def reset(self, seed: int) -> dict:
         """Start an episode: seeded layout, home pose, clutch released; returns the layout."""
@@ -141,21 +153,21 @@ class TeleopLoop:
             task=pack_task(sim.task.name, self._grippers, engaged),
             environment_state=sim.environment_state(),
         )
-        self._pending = (t, frames, events, engaged, verdict, obs)
+        self._pending = PendingTick(t, frames, events, engaged, verdict, obs)
         return obs
 
     @property
     def active(self) -> np.ndarray:
         """(2,) bool: arms that follow their targets this tick (engaged, input accepted)."""
-        _, _, _, engaged, verdict, _ = self._pending
-        return engaged & verdict.ok
+        pending = self._pending
+        return pending.engaged & pending.verdict.ok
 
     def apply(self, q_cmd: np.ndarray, tau_ff: np.ndarray) -> TickRecord:
         """Second half of a tick: gate the command, run the PD and physics for one period."""
         if self._pending is None:
             raise RuntimeError("TeleopLoop.apply() needs observe() first in each tick")
-        t, frames, events, engaged, verdict, obs = self._pending
-        self._pending = None
+        pending, self._pending = self._pending, None
+        t, frames, events, engaged, verdict, obs = pending
         sim = self.sim
         safe = self.safety.filter_command(q_cmd, tau_ff, obs.state[:14], hold=~verdict.ok)
         self.controller.sync(safe.q_target)
