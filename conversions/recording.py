@@ -27,7 +27,6 @@ from mcap.reader import make_reader
 
 from conversions import mcap_scan
 from conversions.errors import RecordingError
-from teleop_data.contract import ENV_STATE_DIM, STATE_DIM, TASK_DIM, VR_DIM
 from teleop_data.schemas import (
     MESSAGE_CLASSES,
     METADATA_EPISODE,
@@ -46,6 +45,7 @@ from teleop_data.schemas import (
     v1,
 )
 from teleop_data.schemas.summary import EpisodeSummary
+from teleop_data.schemas.tick import CONTROL_TICK, SCALAR_KINDS, TickField, TickSchema
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CONTROL_DT = 0.02
@@ -65,7 +65,9 @@ class TickArrays:
     ``q_command``/``tau_ff`` what the PD received (after the safety layer); ``vr``, ``state``,
     ``task``, ``env`` the contract observation the controller acted on (before the tick);
     ``target`` the accepted hand targets and ``hand`` the true palm poses after the tick, both
-    packed like ``observation.vr`` (14).
+    packed like ``observation.vr`` (14); ``expert_q_command``/``expert_tau_ff`` the expert's
+    command for the same observation (DAgger labels), None in files recorded without one.
+    The attributes are the ``column`` names of :data:`teleop_data.schemas.tick.TICK_FIELDS`.
     """
 
     tick: np.ndarray  # (n,) int64
@@ -86,6 +88,8 @@ class TickArrays:
     hand: np.ndarray  # (n, 14)
     success: np.ndarray  # (n,) bool
     frames: np.ndarray  # (n,) controller frames consumed by the tick
+    expert_q_command: np.ndarray | None = None  # (n, 14) rad, DAgger labels; None: no expert
+    expert_tau_ff: np.ndarray | None = None  # (n, 14) N·m, DAgger labels; None: no expert
 
     def __len__(self) -> int:
         return int(self.tick.size)
@@ -284,24 +288,11 @@ def _pose_values(poses) -> Iterable[float]:
         yield o.z
 
 
-_TICK_VECTORS = (
-    ("q", N_JOINTS),
-    ("qd", N_JOINTS),
-    ("tau", N_JOINTS),
-    ("q_command", N_JOINTS),
-    ("tau_ff", N_JOINTS),
-    ("engaged", 2),
-    ("grippers", 2),
-    ("held", 2),
-    ("observation_vr", VR_DIM),
-    ("observation_state", STATE_DIM),
-    ("observation_task", TASK_DIM),
-    ("observation_environment_state", ENV_STATE_DIM),
-)
-
-
 def _ticks(
-    items: list[tuple[v1.ControlTick, bytes]], path: Path, targets: bool = True
+    items: list[tuple[object, bytes]],
+    path: Path,
+    targets: bool = True,
+    schema: TickSchema = CONTROL_TICK,
 ) -> TickArrays:
     """The ticks from (parsed message, its bytes) pairs (``targets``: decode the hand targets;
     without, ``target`` is None).
@@ -312,6 +303,17 @@ def _ticks(
     time of reading them message by message). A vector of the wrong length changes the
     merged count (unless another message's error cancels it exactly), and is then found and
     reported with its tick."""
+    return TickArrays(**tick_columns(items, path, targets, schema))
+
+
+def tick_columns(
+    items: list[tuple[object, bytes]],
+    path: Path,
+    targets: bool = True,
+    schema: TickSchema = CONTROL_TICK,
+) -> dict[str, np.ndarray | None]:
+    """:func:`_ticks`' arrays by ``column`` name, one per field of the tick table ``schema``
+    (fields with no column are left out; an optional field absent from every tick is None)."""
     items.sort(key=lambda it: it[0].tick)
     msgs = [m for m, _ in items]
     n = len(msgs)
@@ -319,47 +321,46 @@ def _ticks(
     if tick.size > 1 and np.any(np.diff(tick) == 0):
         dup = int(tick[np.flatnonzero(np.diff(tick) == 0)[0]])
         raise RecordingError(path, f"tick {dup} appears twice in {TOPIC_TICK}")
-    merged = v1.ControlTick()
+    merged = type(msgs[0])()
     merged.ParseFromString(b"".join(raw for _, raw in items))
-    for name, width in _TICK_VECTORS:
-        if len(getattr(merged, name)) != n * width:
-            m = next((m for m in msgs if len(getattr(m, name)) != width), msgs[0])
-            raise RecordingError(
-                path,
-                f"{name} has {len(getattr(m, name))} values in tick {m.tick} where the contract "
-                f"needs {width}",
-            )
+    out: dict[str, np.ndarray | None] = {}
+    for f in schema.fields:
+        if not f.column:
+            continue
+        if f.kind in SCALAR_KINDS:
+            out[f.column] = np.fromiter((getattr(m, f.name) for m in msgs), f.dtype, count=n)
+        elif f.kind == "poses":
+            out[f.column] = _pose_column(merged, msgs, f) if targets or f.name != "target" else None
+        else:
+            out[f.column] = _vector_column(merged, msgs, f, path)
+    return out
 
-    def vec(name: str, width: int, dtype=float) -> np.ndarray:
-        return np.fromiter(getattr(merged, name), dtype=dtype, count=n * width).reshape(n, width)
 
-    def poses(name: str) -> np.ndarray:
-        field_ = getattr(merged, name)
-        if len(field_) != 2 * n:
-            return _poses(msgs, name)  # a pose missing somewhere: NaN-padded rows
-        return np.fromiter(_pose_values(field_), dtype=float, count=n * 14).reshape(n, 14)
+def _vector_column(merged, msgs: list, f: TickField, path: Path) -> np.ndarray | None:
+    """(n, width) values of vector field ``f`` from the merged message; None for an optional
+    field no tick carries. RecordingError names the first tick of the wrong length."""
+    n = len(msgs)
+    values = getattr(merged, f.name)
+    if f.optional and len(values) == 0:
+        return None
+    if len(values) != n * f.width:
+        m = next((m for m in msgs if len(getattr(m, f.name)) != f.width), msgs[0])
+        got = len(getattr(m, f.name))
+        what = "the contract needs" if not f.optional else "a labelled tick has"
+        raise RecordingError(
+            path, f"{f.name} has {got} values in tick {m.tick} where {what} {f.width}"
+        )
+    return np.fromiter(values, dtype=f.dtype, count=n * f.width).reshape(n, f.width)
 
-    j = N_JOINTS
-    return TickArrays(
-        tick=tick,
-        sim_time=np.fromiter((m.sim_time for m in msgs), dtype=float, count=n),
-        q=vec("q", j),
-        qd=vec("qd", j),
-        tau=vec("tau", j),
-        q_command=vec("q_command", j),
-        tau_ff=vec("tau_ff", j),
-        engaged=vec("engaged", 2, bool),
-        grippers=vec("grippers", 2),
-        held=vec("held", 2, bool),
-        vr=vec("observation_vr", VR_DIM),
-        state=vec("observation_state", STATE_DIM),
-        task=vec("observation_task", TASK_DIM),
-        env=vec("observation_environment_state", ENV_STATE_DIM),
-        target=poses("target") if targets else None,
-        hand=poses("hand"),
-        success=np.fromiter((m.success for m in msgs), dtype=bool, count=n),
-        frames=np.fromiter((m.frames for m in msgs), dtype=np.int64, count=n),
-    )
+
+def _pose_column(merged, msgs: list, f: TickField) -> np.ndarray:
+    """(n, 7 × width) poses of ``f``: position (3) + quaternion wxyz (4) each; NaN-padded rows
+    where a message has fewer poses."""
+    n = len(msgs)
+    values = getattr(merged, f.name)
+    if f.width != 2 or len(values) != 2 * n:
+        return _poses(msgs, f.name)
+    return np.fromiter(_pose_values(values), dtype=float, count=n * 14).reshape(n, 14)
 
 
 def _wrench_values(palms) -> Iterable[float]:

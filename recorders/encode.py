@@ -21,7 +21,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 
 from recorders import wire
-from recorders.packing import TickLayout, UnpackedTick, button_names, frame_hand
+from recorders.packing import H, TickLayout, UnpackedTick, button_names, frame_hand
 from teleop_data.schemas import (
     FRAME_TORSO,
     FRAME_VR,
@@ -35,6 +35,8 @@ from teleop_data.schemas import (
     TOPIC_WRENCH,
     v1,
 )
+from teleop_data.schemas.tick import CONTROL_TICK, TickSchema
+from teleop_data.schemas.tick import message_class as tick_message_class
 from teleop_data.transforms import yup_to_zup_position, yup_to_zup_quat
 
 EVENT_TYPES: dict[str, int] = {
@@ -153,25 +155,16 @@ class EpisodeSpec:
     bodies: tuple[str, ...]  # /tf bodies, in the order of the packed body poses
     parents: tuple[str, ...]  # FRAME_WORLD or FRAME_TORSO for each body
     palms: tuple[str, str]  # palm site names (left, right)
+    schema: TickSchema = CONTROL_TICK  # the ControlTick table the ticks are packed in
 
     @property
     def layout(self) -> TickLayout:
-        return TickLayout(len(self.bodies))
+        return TickLayout(len(self.bodies), self.schema)
 
 
-# The float fields of a packed tick that ControlTick and Command carry as packed doubles.
-_TICK_PACKED = (
-    ("q", "q"),
-    ("qd", "qd"),
-    ("tau", "tau"),
-    ("q_command", "q_command"),
-    ("tau_ff", "tau_ff"),
-    ("grippers", "grippers"),
-    ("observation_vr", "obs_vr"),
-    ("observation_state", "obs_state"),
-    ("observation_task", "obs_task"),
-    ("observation_environment_state", "obs_env"),
-)
+# How each ControlTick field is written (see TickEncoder._tick_plan).
+OP_DOUBLE, OP_VARINT, OP_BOOL, OP_CONST, OP_DOUBLES, OP_OPTIONAL, OP_BOOLS, OP_POSES = range(8)
+_SCALAR_OPS = {"double": OP_DOUBLE, "uint64": OP_VARINT, "uint32": OP_VARINT, "bool": OP_BOOL}
 _COMMAND_PACKED = (
     ("q_command", "q_command"),
     ("tau_ff_command", "tau_ff"),
@@ -210,7 +203,8 @@ class TickEncoder:
     # ------------------------------------------------------------------ wire encoding
     def _init_wire(self) -> None:
         k = wire.key
-        ct, cm, wr = v1.ControlTick.DESCRIPTOR, v1.Command.DESCRIPTOR, v1.Wrench.DESCRIPTOR
+        self.tick_class = tick_message_class(self.spec.schema)
+        ct, cm, wr = self.tick_class.DESCRIPTOR, v1.Command.DESCRIPTOR, v1.Wrench.DESCRIPTOR
         pw, ci, hs = (
             v1.PalmWrench.DESCRIPTOR,
             v1.ControllerInput.DESCRIPTOR,
@@ -226,18 +220,10 @@ class TickEncoder:
                 out.append((k(desc, field_name, "packed_double") + wire.varint(8 * (b - a)), a, b))
             return out
 
-        self._ct_packed = packed(ct, _TICK_PACKED)
+        self._ct_plan = self._tick_plan(ct)
         self._cm_packed = packed(cm, _COMMAND_PACKED)
         self._cm_raw = packed(cm, _COMMAND_RAW)
         self._k = {
-            "ct_time": k(ct, "sim_time", "double"),
-            "ct_tick": k(ct, "tick", "varint"),
-            "ct_engaged": k(ct, "engaged", "packed_bool"),
-            "ct_held": k(ct, "held", "packed_bool"),
-            "ct_target": k(ct, "target", "repeated_message") + bytes([wire.PoseRecords.SIZE]),
-            "ct_hand": k(ct, "hand", "repeated_message") + bytes([wire.PoseRecords.SIZE]),
-            "ct_success": k(ct, "success", "varint"),
-            "ct_frames": k(ct, "frames", "varint"),
             "cm_time": k(cm, "sim_time", "double"),
             "cm_tick": k(cm, "tick", "varint"),
             "cm_held": k(cm, "held", "packed_bool"),
@@ -259,7 +245,6 @@ class TickEncoder:
             "hs_tracked": k(hs, "tracked", "varint"),
             "hs_emulated": k(hs, "emulated_position", "varint"),
         }
-        self._ct_episode = k(ct, "episode", "varint") + wire.varint(self.spec.episode)
         self._cm_controller = wire.delimited(
             k(cm, "controller", "string"), self.spec.controller.encode()
         )
@@ -269,18 +254,16 @@ class TickEncoder:
         frame_id = k(pf, "frame_id", "string")
         self._pf_torso = wire.delimited(frame_id, FRAME_TORSO.encode())
         self._pf_vr = wire.delimited(frame_id, FRAME_VR.encode())
-        # teleop.v1.Pose, foxglove.Pose and HandState all start with position = 1, orientation
-        # = 2, so one record layout serves them all (checked here).
-        for desc in (
-            v1.Pose.DESCRIPTOR,
-            PoseInFrame.DESCRIPTOR.fields_by_name["pose"].message_type,
-        ):
-            assert k(desc, "position", "message") == b"\x0a"
-            assert k(desc, "orientation", "message") == b"\x12"
-        assert (
-            k(hs, "position", "message") == b"\x0a" and k(hs, "orientation", "message") == b"\x12"
+        # teleop.v1.Pose, foxglove.Pose and HandState share their position and orientation
+        # keys, so one record layout serves them all (checked here).
+        self._pose_keys = (k(v1.Pose.DESCRIPTOR, "position", "message"),) + (
+            k(v1.Pose.DESCRIPTOR, "orientation", "message"),
         )
-        self._poses = wire.PoseRecords(4, b"\x0a", b"\x12")  # target l/r, hand l/r
+        for desc in (PoseInFrame.DESCRIPTOR.fields_by_name["pose"].message_type, hs):
+            keys = (k(desc, "position", "message"), k(desc, "orientation", "message"))
+            if keys != self._pose_keys:
+                raise TypeError(f"{desc.full_name}: pose keys differ from teleop.v1.Pose's")
+        self._poses = wire.PoseRecords(self._n_pose_records, *self._pose_keys)
         self._frame_poses: wire.PoseRecords | None = None  # sized to the frames of a tick
         self._buttons = {
             (mask, right): b"".join(
@@ -290,50 +273,93 @@ class TickEncoder:
             for right in (False, True)
         }
 
+    def _tick_plan(self, ct) -> list[tuple]:
+        """How to write each ControlTick field of the tick table, in field order: an op code
+        and what it needs (keys looked up by name in ``ct``, the message's descriptor, with
+        their types checked; offsets into the packed tick's fixed block)."""
+        k, off = wire.key, self._offsets
+        plan: list[tuple] = []
+        self._pose_start: dict[str, int] = {}
+        n_poses = 0
+        optional = [f.name for f in self.spec.schema.optional]
+        for f in self.spec.schema.fields:
+            if f.kind in _SCALAR_OPS:
+                key = k(ct, f.name, "double" if f.kind == "double" else "varint")
+                if f.source.startswith("spec."):
+                    value = int(getattr(self.spec, f.source.removeprefix("spec.")))
+                    plan.append((OP_CONST, key + wire.varint(value)))
+                else:
+                    plan.append((_SCALAR_OPS[f.kind], key, H[f.source]))
+            elif f.kind == "doubles":
+                a, b = off[f.name]
+                prefix = k(ct, f.name, "packed_double") + wire.varint(8 * (b - a))
+                if f.optional:
+                    plan.append((OP_OPTIONAL, prefix, a, b, 1 << optional.index(f.name)))
+                else:
+                    plan.append((OP_DOUBLES, prefix, a, b))
+            elif f.kind == "bools":
+                plan.append((OP_BOOLS, k(ct, f.name, "packed_bool"), f.name))
+            else:  # poses
+                key = k(ct, f.name, "repeated_message") + bytes([wire.PoseRecords.SIZE])
+                self._pose_start[f.name] = n_poses
+                plan.append((OP_POSES, key, range(n_poses, n_poses + f.width)))
+                n_poses += f.width
+        self._n_pose_records = n_poses
+        return plan
+
+    def _fill_poses(self, vec: np.ndarray) -> wire.PoseRecords:
+        """The tick table's pose fields, in order, as pose records of this tick."""
+        f, names = self._f, self._pose_start
+        self._poses.fill(
+            np.concatenate([f(vec, f"{n}_pos").reshape(-1, 3) for n in names]),
+            np.concatenate([f(vec, f"{n}_quat").reshape(-1, 4) for n in names]),
+        )
+        return self._poses
+
+    def _control_tick(self, packed: UnpackedTick, poses: wire.PoseRecords) -> bytes:
+        """The ControlTick's wire bytes, following the plan of :meth:`_tick_plan`."""
+        head, fb = packed.head, packed.fixed_bytes
+        parts: list = []
+        for step in self._ct_plan:
+            op = step[0]
+            if op == OP_DOUBLES:
+                parts += (step[1], fb[8 * step[2] : 8 * step[3]])
+            elif op == OP_DOUBLE:
+                parts += (step[1], wire.DOUBLE.pack(head[step[2]]))
+            elif op == OP_VARINT:
+                parts += (step[1], wire.varint(int(head[step[2]])))
+            elif op == OP_BOOL:
+                parts += (step[1], b"\x01" if head[step[2]] else b"\x00")
+            elif op == OP_CONST:
+                parts.append(step[1])
+            elif op == OP_BOOLS:
+                parts.append(wire.bools(step[1], packed.flags[step[2]]))
+            elif op == OP_POSES:
+                for i in step[2]:
+                    parts += (step[1], poses.record(i))
+            elif packed.present & step[4]:  # OP_OPTIONAL, present in this tick
+                parts += (step[1], fb[8 * step[2] : 8 * step[3]])
+        return b"".join(parts)
+
     def encode(self, packed: UnpackedTick) -> list[tuple[str, int, bytes]]:
         """Serialized messages of one tick as (topic, publish_time ns, bytes)."""
         K = self._k
         vec = packed.fixed
         fb = packed.fixed_bytes
-        head = packed.head
-        tick = int(head[0])
-        t = float(head[1])
+        tick = packed.tick
+        t = float(packed.t)
         t_ns = ns(t)
         t_b = wire.DOUBLE.pack(t)
         tick_b = wire.varint(tick)
         f = self._f
         hand_pos = f(vec, "hand_pos").reshape(2, 3)
         hand_quat = f(vec, "hand_quat").reshape(2, 4)
-        poses = self._poses
-        poses.fill(
-            np.concatenate([f(vec, "target_pos").reshape(2, 3), hand_pos]),
-            np.concatenate([f(vec, "target_quat").reshape(2, 4), hand_quat]),
-        )
-        held = wire.bools(K["ct_held"], packed.held)
-
-        parts = [K["ct_time"], t_b, K["ct_tick"], tick_b, self._ct_episode]
-        for prefix, a, b in self._ct_packed:
-            parts += (prefix, fb[8 * a : 8 * b])
-        parts += (
-            wire.bools(K["ct_engaged"], packed.engaged),
-            held,
-            K["ct_target"],
-            poses.record(0),
-            K["ct_target"],
-            poses.record(1),
-            K["ct_hand"],
-            poses.record(2),
-            K["ct_hand"],
-            poses.record(3),
-            K["ct_success"],
-            b"\x01" if head[2] else b"\x00",
-            K["ct_frames"],
-            wire.varint(int(head[3])),
-        )
-        out: list[tuple[str, int, bytes]] = [(TOPIC_TICK, t_ns, b"".join(parts))]
+        poses = self._fill_poses(vec)
+        target = self._pose_start["target"]
+        out: list[tuple[str, int, bytes]] = [(TOPIC_TICK, t_ns, self._control_tick(packed, poses))]
 
         parts = [K["cm_time"], t_b, K["cm_tick"], tick_b, self._cm_controller]
-        for prefix, a, b in self._cm_packed + (self._cm_raw if head[7] else []):
+        for prefix, a, b in self._cm_packed + (self._cm_raw if packed.has_raw else []):
             parts += (prefix, fb[8 * a : 8 * b])
         parts.append(wire.bools(K["cm_held"], packed.held))
         out.append((TOPIC_COMMAND, t_ns, b"".join(parts)))
@@ -362,7 +388,7 @@ class TickEncoder:
                 (
                     TOPIC_IK_TARGET[k],
                     t_ns,
-                    b"".join((ts, self._pf_torso, K["pf_pose"], poses.record(k))),
+                    b"".join((ts, self._pf_torso, K["pf_pose"], poses.record(target + k))),
                 )
             )
         if packed.reasons:
@@ -378,7 +404,7 @@ class TickEncoder:
         K = self._k
         n = len(poses)
         if self._frame_poses is None or self._frame_poses.n < 4 * n:
-            self._frame_poses = wire.PoseRecords(max(16, 4 * n), b"\x0a", b"\x12")
+            self._frame_poses = wire.PoseRecords(max(16, 4 * n), *self._pose_keys)
         # records 0..2n-1: the raw hand poses (HandState); 2n..4n-1: the z-up ones (PoseInFrame)
         raw_p = poses[:, [0, 1, 2, 7, 8, 9]].reshape(2 * n, 3)
         raw_q = poses[:, [3, 4, 5, 6, 10, 11, 12, 13]].reshape(2 * n, 4)
@@ -434,14 +460,12 @@ class TickEncoder:
         serialize to)."""
         f = self._f
         vec = packed.fixed
-        head = packed.head
-        tick = int(head[0])
-        t = float(head[1])
+        tick = packed.tick
+        t = float(packed.t)
         t_ns = ns(t)
         spec = self.spec
-        out: list[tuple[str, int, object]] = []
+        out: list[tuple[str, int, object]] = [(TOPIC_TICK, t_ns, self._tick_message(packed))]
 
-        engaged = packed.engaged
         held = packed.held
         grippers = f(vec, "grippers").tolist()
         q_command = f(vec, "q_command").tolist()
@@ -450,34 +474,6 @@ class TickEncoder:
         target_quat = f(vec, "target_quat").reshape(2, 4)
         hand_pos = f(vec, "hand_pos").reshape(2, 3)
         hand_quat = f(vec, "hand_quat").reshape(2, 4)
-
-        m = v1.ControlTick(
-            sim_time=t,
-            tick=tick,
-            episode=spec.episode,
-            q=f(vec, "q").tolist(),
-            qd=f(vec, "qd").tolist(),
-            tau=f(vec, "tau").tolist(),
-            q_command=q_command,
-            tau_ff=tau_ff,
-            engaged=engaged,
-            grippers=grippers,
-            held=held,
-            observation_vr=f(vec, "obs_vr").tolist(),
-            observation_state=f(vec, "obs_state").tolist(),
-            observation_task=f(vec, "obs_task").tolist(),
-            observation_environment_state=f(vec, "obs_env").tolist(),
-            success=bool(head[2]),
-            frames=int(head[3]),
-        )
-        for k in range(2):
-            p = m.target.add()
-            _vec(p.position, target_pos[k])
-            _quat(p.orientation, target_quat[k])
-            h = m.hand.add()
-            _vec(h.position, hand_pos[k])
-            _quat(h.orientation, hand_quat[k])
-        out.append((TOPIC_TICK, t_ns, m))
 
         c = v1.Command(
             sim_time=t,
@@ -488,7 +484,7 @@ class TickEncoder:
             grippers=grippers,
             held=held,
         )
-        if head[7]:
+        if packed.has_raw:
             c.q_target.extend(f(vec, "q_raw").tolist())
             c.tau_ff.extend(f(vec, "tau_raw").tolist())
         out.append((TOPIC_COMMAND, t_ns, c))
@@ -524,6 +520,34 @@ class TickEncoder:
         for pose, sc in zip(packed.frame_poses, packed.frame_scalars, strict=True):
             out.extend(self._frame(pose, sc, t))
         return out
+
+    def _tick_message(self, packed: UnpackedTick):
+        """The ControlTick through the protobuf API, field by field from the tick table."""
+        f, vec, head, schema = self._f, packed.fixed, packed.head, self.spec.schema
+        m = self.tick_class()
+        optional = [x.name for x in schema.optional]
+        for fld in schema.fields:
+            if fld.kind in _SCALAR_OPS:
+                if fld.source.startswith("spec."):
+                    value = getattr(self.spec, fld.source.removeprefix("spec."))
+                else:
+                    value = head[H[fld.source]]
+                cast = {"double": float, "bool": bool}.get(fld.kind, int)
+                setattr(m, fld.name, cast(value))
+            elif fld.kind == "doubles":
+                if fld.optional and not packed.present & (1 << optional.index(fld.name)):
+                    continue
+                getattr(m, fld.name).extend(f(vec, fld.name).tolist())
+            elif fld.kind == "bools":
+                getattr(m, fld.name).extend(packed.flags[fld.name])
+            else:  # poses
+                pos = f(vec, f"{fld.name}_pos").reshape(-1, 3)
+                quat = f(vec, f"{fld.name}_quat").reshape(-1, 4)
+                for k in range(fld.width):
+                    p = getattr(m, fld.name).add()
+                    _vec(p.position, pos[k])
+                    _quat(p.orientation, quat[k])
+        return m
 
     def _torso_pose(self, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and rotation matrix (3, 3) of the torso."""

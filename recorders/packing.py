@@ -10,9 +10,10 @@ Layout (little-endian):
 
 - :data:`HEAD` and then the frames' scalars (:data:`FRAME_SCALAR_DIM` each) as float64, one
   ``struct`` call;
-- the float64 :data:`TICK_FIELDS`, then the /tf body world poses (``n_bodies`` × 3 positions,
+- the float64 slots of :func:`float_slots` (the tick table's, :mod:`teleop_data.schemas.tick`,
+  then the extra per-tick arrays), then the /tf body world poses (``n_bodies`` × 3 positions,
   then × 4 quaternions wxyz), then the frames' poses (:data:`FRAME_POSE_DIM` each);
-- :data:`BOOL_FIELDS` as one byte each;
+- the tick table's bool vectors (:data:`BOOL_FIELDS`) as one byte each;
 - the reason and the event strings (UTF-8, joined by :data:`SEP`).
 
 Every float field must be float64 and every bool field bool: the packer checks the total size
@@ -28,7 +29,8 @@ from operator import attrgetter
 
 import numpy as np
 
-from teleop_data.contract import ENV_STATE_DIM, STATE_DIM, TASK_DIM, VR_DIM, WRENCH_DIM
+from teleop_data.contract import WRENCH_DIM
+from teleop_data.schemas.tick import CONTROL_TICK, TickSchema
 
 if sys.byteorder != "little":  # pragma: no cover - the raw array bytes are native-endian
     raise ImportError("recorders.packing assumes a little-endian machine")
@@ -50,46 +52,37 @@ HEAD: tuple[str, ...] = (
     "n_reason_bytes",
     "n_event_bytes",
     "has_raw",
+    "present",
 )
-TICK_FIELDS: tuple[tuple[str, int], ...] = (
-    ("q", 14),
-    ("qd", 14),
-    ("tau", 14),
-    ("q_command", 14),
-    ("tau_ff", 14),
-    ("grippers", 2),
-    ("obs_vr", VR_DIM),
-    ("obs_state", STATE_DIM),
-    ("obs_task", TASK_DIM),
-    ("obs_env", ENV_STATE_DIM),
-    ("target_pos", 6),
-    ("target_quat", 8),
-    ("hand_pos", 6),
-    ("hand_quat", 8),
-    ("wrench", WRENCH_DIM),
-    ("q_raw", 14),
-    ("tau_raw", 14),
+"""The head scalars of a packed tick (float64); ``present`` is a bit mask of the tick's
+optional fields (bit i: ``schema.optional[i]`` carries values)."""
+H = {name: i for i, name in enumerate(HEAD)}
+"""Index of each :data:`HEAD` entry."""
+EXTRA_FLOATS: tuple[tuple[str, int, str], ...] = (
+    ("wrench", WRENCH_DIM, "wrench"),
+    ("q_raw", 14, ""),
+    ("tau_raw", 14, ""),
 )
-"""float64 fields; all but q_raw and tau_raw (the controller's command before the safety layer)
-are TickRecord attributes, see :data:`RECORD_FLOATS`."""
-RECORD_FLOATS: tuple[str, ...] = (
-    "q",
-    "qd",
-    "tau",
-    "q_command",
-    "tau_ff",
-    "grippers",
-    "obs.vr",
-    "obs.state",
-    "obs.task",
-    "obs.environment_state",
-    "target_pos",
-    "target_quat",
-    "hand_pos",
-    "hand_quat",
-    "wrench",
-)
-BOOL_FIELDS: tuple[tuple[str, int], ...] = (("engaged", 2), ("held", 2))
+"""float64 slots beside the ControlTick fields, for the other per-tick messages: (slot, width,
+TickRecord attribute); q_raw and tau_raw are the controller's command before the safety layer
+(the packer's ``raw`` argument, not a TickRecord attribute)."""
+
+
+def float_slots(schema: TickSchema = CONTROL_TICK) -> tuple[tuple[str, int, str], ...]:
+    """(slot, width, TickRecord attribute) of every float64 slot of a packed tick's fixed
+    block, in order: the tick table's float vectors (optional ones included), its poses as
+    ``<name>_pos`` (3 per pose) and ``<name>_quat`` (4 per pose, wxyz), then
+    :data:`EXTRA_FLOATS`."""
+    out = [(f.name, f.width, f.source) for f in schema.doubles]
+    for f in schema.poses:
+        out += ((f"{f.name}_pos", 3 * f.width, f"{f.source}_pos"),)
+        out += ((f"{f.name}_quat", 4 * f.width, f"{f.source}_quat"),)
+    return (*out, *EXTRA_FLOATS)
+
+
+TICK_FIELDS: tuple[tuple[str, int], ...] = tuple((n, w) for n, w, _ in float_slots())
+"""float64 slots of the default tick table (see :func:`float_slots`)."""
+BOOL_FIELDS: tuple[tuple[str, int], ...] = tuple((f.name, f.width) for f in CONTROL_TICK.bools)
 BOOL_BYTES = sum(n for _, n in BOOL_FIELDS)
 
 FRAME_POSE_DIM = 14
@@ -107,9 +100,6 @@ BUTTON_BITS: dict[str, int] = {"X": 1, "Y": 2, "A": 1, "B": 2, "thumbstick": 4}
 LEFT_BIT_NAMES: tuple[tuple[int, str], ...] = ((1, "X"), (2, "Y"), (4, "thumbstick"))
 RIGHT_BIT_NAMES: tuple[tuple[int, str], ...] = ((1, "A"), (2, "B"), (4, "thumbstick"))
 
-# One C call each for all of a tick's float arrays, its bool arrays, and a frame's fields.
-_GET_FLOATS = attrgetter(*RECORD_FLOATS)
-_GET_BOOLS = attrgetter(*(name for name, _ in BOOL_FIELDS))
 _GET_HAND = attrgetter(
     "grip", "trigger", "tracked", "emulated_position", "buttons", "position", "orientation"
 )
@@ -148,19 +138,22 @@ def decode_strings(data: bytes) -> list[str]:
 
 @dataclass(frozen=True)
 class TickLayout:
-    """Offsets of every field of a packed tick's fixed float64 block (:data:`TICK_FIELDS`, then
-    the body poses), for a scene with ``n_bodies`` ``/tf`` bodies; ``fixed`` is its length."""
+    """Offsets of every slot of a packed tick's fixed float64 block (:func:`float_slots` of
+    ``schema``, then the body poses), for a scene with ``n_bodies`` ``/tf`` bodies; ``fixed``
+    is its length, ``bool_bytes`` the bytes of the bool vectors."""
 
     n_bodies: int
+    schema: TickSchema = CONTROL_TICK
     offsets: dict[str, tuple[int, int]] = field(init=False, repr=False, compare=False)
     fixed: int = field(init=False, repr=False, compare=False)
+    bool_bytes: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.n_bodies < 1:
             raise ValueError(f"TickLayout.n_bodies must be ≥ 1, got {self.n_bodies}")
         off = 0
         offsets: dict[str, tuple[int, int]] = {}
-        for name, n in TICK_FIELDS:
+        for name, n, _ in float_slots(self.schema):
             offsets[name] = (off, off + n)
             off += n
         offsets["body_pos"] = (off, off + 3 * self.n_bodies)
@@ -169,6 +162,7 @@ class TickLayout:
         off += 4 * self.n_bodies
         object.__setattr__(self, "offsets", offsets)
         object.__setattr__(self, "fixed", off)
+        object.__setattr__(self, "bool_bytes", sum(f.width for f in self.schema.bools))
 
     def floats(self, n_frames: int) -> int:
         """Number of float64 values of a tick with ``n_frames`` frames."""
@@ -176,7 +170,7 @@ class TickLayout:
 
     def nbytes(self, n_frames: int, n_strings: int = 0) -> int:
         """Payload bytes of a tick with ``n_frames`` frames and ``n_strings`` string bytes."""
-        return 8 * self.floats(n_frames) + BOOL_BYTES + n_strings
+        return 8 * self.floats(n_frames) + self.bool_bytes + n_strings
 
     def get(self, fixed_block: np.ndarray, name: str) -> np.ndarray:
         a, b = self.offsets[name]
@@ -192,18 +186,43 @@ class UnpackedTick:
     fixed_bytes: memoryview  # the same block as bytes
     frame_poses: np.ndarray  # (n_frames, FRAME_POSE_DIM)
     frame_scalars: np.ndarray  # (n_frames, FRAME_SCALAR_DIM)
-    engaged: list[bool]
-    held: list[bool]
+    flags: dict[str, list[bool]]  # the schema's bool vectors by field name
     reasons: list[str]
     events: list[str]
 
     @property
     def tick(self) -> int:
-        return int(self.head[0])
+        return int(self.head[H["tick"]])
 
     @property
     def t(self) -> float:
-        return self.head[1]
+        return self.head[H["t"]]
+
+    @property
+    def success(self) -> bool:
+        return bool(self.head[H["success"]])
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.head[H["n_frames"]])
+
+    @property
+    def has_raw(self) -> bool:
+        """The controller's command before the safety layer came with the tick."""
+        return bool(self.head[H["has_raw"]])
+
+    @property
+    def present(self) -> int:
+        """Bit mask of the optional fields that carry values (bit i: ``schema.optional[i]``)."""
+        return int(self.head[H["present"]])
+
+    @property
+    def engaged(self) -> list[bool]:
+        return self.flags["engaged"]
+
+    @property
+    def held(self) -> list[bool]:
+        return self.flags["held"]
 
 
 def unpack(layout: TickLayout, payload: bytes) -> UnpackedTick:
@@ -217,16 +236,19 @@ def unpack(layout: TickLayout, payload: bytes) -> UnpackedTick:
     vec = np.frombuffer(payload, np.float64, count=layout.floats(nf))
     a = N_HEAD + FRAME_SCALAR_DIM * nf
     b = a + layout.fixed
-    flags = [bool(x) for x in payload[8 * len(vec) : 8 * len(vec) + BOOL_BYTES]]
-    s = payload[8 * len(vec) + BOOL_BYTES :]
+    end = 8 * len(vec)
+    flags: dict[str, list[bool]] = {}
+    for f in layout.schema.bools:
+        flags[f.name] = [bool(x) for x in payload[end : end + f.width]]
+        end += f.width
+    s = payload[end:]
     return UnpackedTick(
         head=head,
         fixed=vec[a:b],
         fixed_bytes=memoryview(payload)[8 * a : 8 * b],
         frame_poses=vec[b:].reshape(nf, FRAME_POSE_DIM),
         frame_scalars=vec[N_HEAD:a].reshape(nf, FRAME_SCALAR_DIM),
-        engaged=flags[0:2],
-        held=flags[2:4],
+        flags=flags,
         reasons=decode_strings(s[:n_reason]),
         events=decode_strings(s[n_reason:]),
     )
@@ -254,12 +276,35 @@ def frame_hand(
 
 class TickPacker:
     """Packs a :class:`~teleop_data.loop.TickRecord` in the :class:`TickLayout` (the control
-    loop's side of the queue)."""
+    loop's side of the queue). What it takes from the record follows the tick table
+    (``schema``): one ``attrgetter`` for its always-present float vectors and pose arrays
+    (then the extra slots), one for its bool vectors, one for its optional vectors."""
 
-    def __init__(self, n_bodies: int) -> None:
-        self.layout = TickLayout(n_bodies)
+    def __init__(self, n_bodies: int, schema: TickSchema = CONTROL_TICK) -> None:
+        self.layout = TickLayout(n_bodies, schema)
         self.fixed = self.layout.fixed
+        self._bool_bytes = self.layout.bool_bytes
         self._zero_raw = (np.zeros(14), np.zeros(14))
+        sources = [src for _, _, src in float_slots(schema) if src]  # the raw command: no src
+        self._get_floats = attrgetter(*sources)
+        self._get_bools = attrgetter(*(f.source for f in schema.bools))
+        self._optional = tuple(
+            (sources.index(f.source), np.zeros(f.width)) for f in schema.optional
+        )
+
+    def _floats(self, rec) -> tuple[tuple | list, int]:
+        """The record's float arrays in slot order (before the raw command), with zeros for
+        its absent (None) optional fields, and the presence mask of those."""
+        floats = self._get_floats(rec)
+        present = 0
+        if self._optional:
+            floats = list(floats)
+            for bit, (i, zeros) in enumerate(self._optional):
+                if floats[i] is None:
+                    floats[i] = zeros
+                else:
+                    present |= 1 << bit
+        return floats, present
 
     def pack(
         self,
@@ -278,6 +323,7 @@ class TickPacker:
         nf = len(frames)
         reasons = SEP.join(rec.reasons).encode() if rec.reasons else b""
         events = SEP.join(rec.events).encode() if rec.events else b""
+        floats, present = self._floats(rec)
         scalars = [
             tick,
             rec.t,
@@ -287,8 +333,9 @@ class TickPacker:
             len(reasons),
             len(events),
             raw is not None,
+            present,
         ]
-        parts = [b"", *_GET_FLOATS(rec), *(raw or self._zero_raw), body_pos, body_quat]
+        parts = [b"", *floats, *(raw or self._zero_raw), body_pos, body_quat]
         for f in frames:
             lg, lt, ltr, lem, lb, lp, lq = _GET_HAND(f.left)
             rg, rt, rtr, rem, rb, rp, rq = _GET_HAND(f.right)
@@ -308,14 +355,17 @@ class TickPacker:
             )
             parts += (lp, lq, rp, rq)
         parts[0] = _head_struct(nf).pack(*scalars)
-        parts += _GET_BOOLS(rec)
+        parts += self._get_bools(rec)
         if reasons:
             parts.append(reasons)
         if events:
             parts.append(events)
         data = b"".join(parts)
         expect = (
-            8 * (N_HEAD + self.fixed + FRAME_DIM * nf) + BOOL_BYTES + len(reasons) + len(events)
+            8 * (N_HEAD + self.fixed + FRAME_DIM * nf)
+            + self._bool_bytes
+            + len(reasons)
+            + len(events)
         )
         if len(data) != expect:
             raise ValueError(

@@ -60,6 +60,8 @@ class TickRecord:
     wrench: np.ndarray  # (12,)
     events: tuple[str, ...]
     success: bool  # success condition held long enough (latched)
+    expert_q_command: np.ndarray | None = None  # (14,) DAgger label, rad (None: no expert)
+    expert_tau_ff: np.ndarray | None = None  # (14,) DAgger label, N·m (None: no expert)
 
 
 class PendingTick(NamedTuple):

@@ -257,7 +257,7 @@ def test_pack_unpack_round_trip(scene, n_frames: int) -> None:
     assert u.tick == 42 and u.t == rec.t and u.head[4] == 3 and u.head[7] == 1.0
     get = packer.layout.get
     assert np.array_equal(get(u.fixed, "q"), rec.q)
-    assert np.array_equal(get(u.fixed, "obs_env"), rec.obs.environment_state)
+    assert np.array_equal(get(u.fixed, "observation_environment_state"), rec.obs.environment_state)
     assert np.array_equal(get(u.fixed, "target_quat"), rec.target_quat.ravel())
     assert np.array_equal(get(u.fixed, "tau_raw"), raw[1])
     assert np.array_equal(get(u.fixed, "body_quat"), d.xquat[1:].ravel())
