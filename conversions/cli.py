@@ -122,6 +122,15 @@ def convert_parser() -> argparse.ArgumentParser:
         help="direct: this package's LeRobot v3 writer (default, ~20x faster); lerobot: "
         "LeRobot's own add_frame + save_episode (same dataset, for reference)",
     )
+    p.add_argument(
+        "--action-source",
+        choices=("executed", "expert"),
+        default="executed",
+        help="what `action` holds: executed (default: the joint targets and τ_ff the PD "
+        "received, after the safety layer) or expert (the DAgger labels of files recorded with "
+        "`record-session --expert SPEC`; a file without labels stops the conversion, or is "
+        "skipped with --skip-bad)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors and the summary")
     return p
@@ -155,6 +164,7 @@ def convert_main(argv: list[str] | None = None) -> int:
             include_recovered=args.include_recovered,
             skip_bad=args.skip_bad,
             writer=args.writer,
+            action_source=args.action_source,
             progress=not (args.no_progress or args.quiet) and sys.stderr.isatty(),
         )
         if config.resample.fps > 50 or 50 % config.resample.fps:

@@ -28,7 +28,13 @@ from pathlib import Path
 from conversions.dataset_writer import DatasetWriter
 from conversions.errors import ConversionError, RecordingError
 from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
-from conversions.frames import EpisodePieces, ResampleConfig, build_pieces, episode_dynamics
+from conversions.frames import (
+    ACTION_SOURCES,
+    EpisodePieces,
+    ResampleConfig,
+    build_pieces,
+    episode_dynamics,
+)
 from conversions.lerobot_io import VIDEO_BACKEND, quiet_lerobot
 from conversions.recording import (
     EpisodeInfo,
@@ -50,7 +56,9 @@ class ConvertConfig:
     it; ``include_failed``/``include_recovered`` admit those episodes; ``skip_bad`` skips
     unreadable files (with a message) instead of stopping; ``writer`` is ``direct``
     (:class:`~conversions.dataset_writer.DatasetWriter`, ~20× faster) or ``lerobot``
-    (LeRobot's own ``add_frame`` + ``save_episode``); both write the same dataset (tested)."""
+    (LeRobot's own ``add_frame`` + ``save_episode``); both write the same dataset (tested).
+    ``action_source`` is ``executed`` (what the motors got) or ``expert`` (the DAgger labels of
+    files recorded with ``record-session --expert``; a file without them is refused)."""
 
     root: Path
     repo_id: str = "local/g1_teleop"
@@ -62,9 +70,15 @@ class ConvertConfig:
     skip_bad: bool = False
     writer: str = "direct"
     progress: bool = True
+    action_source: str = "executed"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "root", Path(self.root))
+        if self.action_source not in ACTION_SOURCES:
+            raise ValueError(
+                f"ConvertConfig.action_source must be one of {', '.join(ACTION_SOURCES)}, got "
+                f"{self.action_source!r}"
+            )
         if self.writer not in WRITERS:
             raise ValueError(
                 f"ConvertConfig.writer must be one of {', '.join(WRITERS)}, got {self.writer!r}"
@@ -185,6 +199,7 @@ def provenance_record(
     episode_index: int,
     fps: int,
     dynamics_source: str,
+    action_source: str = "executed",
 ) -> dict:
     piece = pieces.pieces[k]
     return {
@@ -217,6 +232,9 @@ def provenance_record(
         "filled_frames": piece.filled,
         "recorder_dropped_ticks": info.episode_summary.dropped_ticks,
         "dynamics_source": dynamics_source,
+        "action_source": action_source,
+        "expert": info.episode.get("expert", ""),
+        "driver": info.episode.get("driver", ""),
     }
 
 
@@ -450,6 +468,13 @@ def _open_target(root: Path, config: ConvertConfig) -> tuple[bool, list[dict]]:
             f"{_read_info_json(root).get('total_episodes')}: it was edited by another tool; "
             "rebuild it with --overwrite"
         )
+    sources = {r.get("action_source", "executed") for r in existing}
+    if sources - {config.action_source}:
+        raise ConversionError(
+            f"the dataset at {root} has actions from {', '.join(sorted(sources))}; append with "
+            f"--action-source {sorted(sources)[0]}, or build a separate dataset for "
+            f"--action-source {config.action_source}"
+        )
     return True, existing
 
 
@@ -480,7 +505,7 @@ def _select(
     prompt = task_prompt(info.task)
     rec = read_episode(path, controller=False, logs=False, targets=False, data=data, info=info)
     dyn, dyn_source = episode_dynamics(rec)
-    pieces = build_pieces(rec, config.resample, dyn)
+    pieces = build_pieces(rec, config.resample, dyn, config.action_source)
     return _Selected(path, info, prompt, pieces, dyn_source)
 
 
@@ -522,7 +547,14 @@ def _add_pieces(build: _Build, sel: _Selected, report: ConversionReport) -> None
         ds.add_episode({name: piece.frames[name] for name in build.features}, sel.prompt)
         build.added.append(
             provenance_record(
-                sel.info, sel.path, sel.pieces, k, build.next_index, fps, sel.dynamics_source
+                sel.info,
+                sel.path,
+                sel.pieces,
+                k,
+                build.next_index,
+                fps,
+                sel.dynamics_source,
+                build.config.action_source,
             )
         )
         build.next_index += 1

@@ -5,7 +5,9 @@ started at t; at 50 fps grid points are exactly the ticks, at lower rates every 
 
 - ``observation.*``: the observation that tick's controller acted on (measured before the tick).
 - ``action``: the joint targets and feed-forward torques the PD received at that tick, after the
-  safety layer (what the motors got; the controller's raw command stays in the MCAP).
+  safety layer (what the motors got; the controller's raw command stays in the MCAP); with
+  ``action_source="expert"`` instead the expert's command for that tick's observation (the
+  DAgger label ``record-session --expert`` records, before any safety layer).
 - ``privileged.wrench``: the true external wrench at each palm during that tick (world frame).
 - ``privileged.hand_pose``: the true palm poses at the end of that tick (torso frame), i.e. how
   the arm responded to the action; the environment pairs target and hand the same way.
@@ -41,6 +43,27 @@ from teleop_data.contract import (
     PRIV_HAND_POSE,
     PRIV_WRENCH,
 )
+
+ACTION_SOURCES = ("executed", "expert")
+"""Where ``action`` comes from: ``executed`` (what the PD received) or ``expert`` (the labels)."""
+
+
+def action_values(rec: EpisodeRecording, source: str = "executed") -> np.ndarray:
+    """(n, 28) action per recorded tick: joint targets (rad) then τ_ff (N·m), from ``source``
+    (see :data:`ACTION_SOURCES`). RecordingError when ``expert`` is asked of a file without
+    labels."""
+    ticks = rec.ticks
+    if source == "executed":
+        return np.concatenate([ticks.q_command, ticks.tau_ff], axis=1)
+    if source != "expert":
+        raise ValueError(f"unknown action source {source!r}; valid: {', '.join(ACTION_SOURCES)}")
+    if ticks.expert_q_command is None or ticks.expert_tau_ff is None:
+        raise RecordingError(
+            rec.path,
+            "has no expert labels (it was recorded without `record-session --expert SPEC`): "
+            "convert it with --action-source executed, or leave it out",
+        )
+    return np.concatenate([ticks.expert_q_command, ticks.expert_tau_ff], axis=1)
 
 
 @dataclass(frozen=True)
@@ -158,9 +181,13 @@ def _poses_at(t: np.ndarray, x: np.ndarray, g: np.ndarray, quats: tuple[slice, .
 
 
 def build_pieces(
-    rec: EpisodeRecording, config: ResampleConfig, dynamics: np.ndarray | None = None
+    rec: EpisodeRecording,
+    config: ResampleConfig,
+    dynamics: np.ndarray | None = None,
+    action_source: str = "executed",
 ) -> EpisodePieces:
-    """Cut ``rec`` into gap-free pieces and resample each onto the ``config.fps`` grid."""
+    """Cut ``rec`` into gap-free pieces and resample each onto the ``config.fps`` grid
+    (``action`` from ``action_source``, see :func:`action_values`)."""
     name = rec.path.name
     period = rec.info.control_period_ns
     try:
@@ -199,7 +226,7 @@ def build_pieces(
     state = ticks.state[ti]
     task = ticks.task[ti]
     env = ticks.env[ti]
-    action = np.concatenate([ticks.q_command[ti], ticks.tau_ff[ti]], axis=1)
+    action = action_values(rec, action_source)[ti]
     hand = ticks.hand[ti]
     wrench = rec.wrench.wrench[wi]
     for a, b in segments:

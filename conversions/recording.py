@@ -33,6 +33,7 @@ from teleop_data.schemas import (
     METADATA_RECOVERY,
     METADATA_SESSION,
     METADATA_SUMMARY,
+    READABLE_FORMATS,
     RECORDING_FORMAT,
     TOPIC_CONTROLLER_INPUT,
     TOPIC_EPISODE,
@@ -500,9 +501,11 @@ def read_info(
         raise _damaged(path, e) from e
     session = meta.get(METADATA_SESSION, {})
     fmt = session.get("recording_format")
-    if fmt is not None and fmt != RECORDING_FORMAT:
+    if fmt is not None and fmt not in READABLE_FORMATS:
         raise RecordingError(
-            path, f"recording format {fmt!r}; this converter reads {RECORDING_FORMAT!r}"
+            path,
+            f"recording format {fmt!r}; this converter reads {', '.join(READABLE_FORMATS)} "
+            f"(it writes {RECORDING_FORMAT}): a newer recorder made it, update this checkout",
         )
     return EpisodeInfo(
         path=path,

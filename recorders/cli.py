@@ -76,6 +76,24 @@ def build_record_parser() -> argparse.ArgumentParser:
         "for teleop_lstm's quantised CPU fast path); default: ik",
     )
     p.add_argument(
+        "--expert",
+        default=None,
+        metavar="SPEC",
+        help="DAgger labels: also run this controller (ik | ik_gravity | policy:PATH) on every "
+        "tick's observation and record its command (ControlTick expert_q_command, "
+        "expert_tau_ff); it is told the executed command each tick, so a stateful IK expert "
+        "labels from the trajectory actually driven (default: no labels)",
+    )
+    p.add_argument(
+        "--beta",
+        type=nonneg_float("beta"),
+        default=0.0,
+        metavar="B",
+        help="with --expert: probability in [0, 1] that the expert, not --controller, drives an "
+        "episode (drawn once per episode from its seed; recorded as the episode's `driver`); "
+        "default: 0 (--controller always drives)",
+    )
+    p.add_argument(
         "--input",
         default="scripted",
         metavar="SOURCE",
@@ -206,6 +224,8 @@ def record_main(argv: list[str] | None = None) -> int:
             episodes=args.episodes,
             out=args.out,
             controller=args.controller,
+            expert=args.expert,
+            beta=args.beta,
             input=args.input,
             force_n=args.force,
             seed=args.seed,

@@ -78,11 +78,25 @@ def build_scene(episode_meta: dict[str, str]):
         raise ReplayError(f"the episode metadata lacks what a replay needs ({e!r})") from e
 
 
-def replay_episode(path: Path, *, viewer: bool = False, realtime: bool = False) -> ReplayReport:
-    """Replay ``path`` (a finished ``.mcap``; recover a ``.part`` first) and compare."""
+@dataclass
+class _Loaded:
+    """An episode ready to re-simulate: its scene at the recorded initial state, its ticks."""
+
+    episode: dict[str, str]
+    sim: object
+    ticks: list  # teleop.v1.ControlTick, in recorded order
+    states: dict[int, np.ndarray]  # MujocoState snapshots by ticks completed
+    spec: int  # mjtState bits of the snapshots
+    initial_state_deviation: float
+    model_hash_ok: bool
+
+
+def _load(path: Path) -> _Loaded:
+    """Read ``path``, rebuild its scene, reset it with the seed and set the recorded initial
+    MujocoState (ReplayError when the file cannot be replayed)."""
     import mujoco
 
-    from teleop_data.robot import ARM_JOINTS, CONTROL_DT, model_hash
+    from teleop_data.robot import model_hash
 
     path = Path(path)
     if path.name.endswith(".part"):
@@ -118,6 +132,63 @@ def replay_episode(path: Path, *, viewer: bool = False, realtime: bool = False) 
     mujoco.mj_setState(m, d, rec0, spec)
     mujoco.mj_forward(m, d)
     by_tick = {s.tick: np.array(s.state) for s in states}
+    return _Loaded(ep, sim, ticks, by_tick, spec, init_dev, hash_ok)
+
+
+def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, float]:
+    """What ``expert`` (a controller, or a spec for ``make_controller``) commands at every
+    tick of ``path``, re-simulated from the file: the scene is reset to the recorded initial
+    state and stepped with the recorded commands; before each tick the expert sees the
+    re-simulated ``observation.state`` and ``environment_state`` with the recorded
+    ``observation.vr``/``task`` (the operator's input), its arms active where the clutch was
+    engaged and the tick was not held (commands are finite in a recording), and after it is
+    told the executed ``q_command`` (``sync``), as the loop does.
+
+    Returns the expert's joint targets (n, 14) rad and τ_ff (n, 14) N·m, and the largest
+    |re-simulated − recorded| ``observation.state`` (the check that the states agree). Stops
+    at the first missing tick."""
+    from teleop_data.contract import Observation, pack_state
+    from teleop_data.controllers import make_controller
+
+    run = _load(path)
+    sim = run.sim
+    ctrl = make_controller(expert) if isinstance(expert, str) else expert
+    ctrl.reset(sim.joint_state()[0])
+    qs, taus = [], []
+    state_dev = 0.0
+    for i, t in enumerate(run.ticks):
+        if t.tick != i:
+            break
+        q, qd = sim.joint_state()
+        obs = Observation(
+            vr=np.array(t.observation_vr),
+            state=pack_state(q, qd),
+            task=np.array(t.observation_task),
+            environment_state=sim.environment_state(),
+        )
+        state_dev = max(state_dev, float(np.max(np.abs(obs.state - t.observation_state))))
+        active = np.array(t.engaged, dtype=bool) & ~np.array(t.held, dtype=bool)
+        q_e, tau_e = ctrl.act(obs, active)
+        qs.append(np.array(q_e, dtype=float))
+        taus.append(np.array(tau_e, dtype=float))
+        q_cmd = np.array(t.q_command)
+        ctrl.sync(q_cmd)
+        sim.step(q_cmd, np.array(t.tau_ff), np.array(t.grippers))
+    return np.array(qs).reshape(-1, 14), np.array(taus).reshape(-1, 14), state_dev
+
+
+def replay_episode(path: Path, *, viewer: bool = False, realtime: bool = False) -> ReplayReport:
+    """Replay ``path`` (a finished ``.mcap``; recover a ``.part`` first) and compare."""
+    import mujoco
+
+    from teleop_data.robot import ARM_JOINTS, CONTROL_DT
+
+    path = Path(path)
+    run = _load(path)
+    ep, sim, ticks, by_tick, spec = run.episode, run.sim, run.ticks, run.states, run.spec
+    m, d = sim.model, sim.data
+    now = np.empty(mujoco.mj_stateSize(m, spec))
+    init_dev, hash_ok = run.initial_state_deviation, run.model_hash_ok
 
     v = None
     if viewer:

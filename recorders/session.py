@@ -60,12 +60,17 @@ class SessionConfig:
     """What ``record-session`` runs. ``force_n`` N (palm force magnitude), ``min_free_mb`` MiB
     the output folder needs before starting, ``status_interval_s`` s between plain status lines
     (0: every tick), ``state_every_s`` s of sim time between MujocoState snapshots.
-    ``input_options`` configure the input (webxr: :class:`recorders.webxr.WebXRConfig` fields)."""
+    ``input_options`` configure the input (webxr: :class:`recorders.webxr.WebXRConfig` fields).
+    ``expert`` (a controller spec, e.g. ``ik_gravity``) records DAgger labels: its command for
+    every tick's observation; ``beta`` is the probability that it, not ``controller``, drives
+    an episode (drawn per episode, see :class:`teleop_data.loop.TeleopLoop`)."""
 
     task: str = "pick_place"
     episodes: int = 1
     out: Path = Path("recordings")
     controller: str = "ik"
+    expert: str | None = None
+    beta: float = 0.0
     input: str = "scripted"
     force_n: float = 0.0
     seed: int = 0
@@ -100,6 +105,20 @@ class SessionConfig:
         if not (math.isfinite(self.force_n) and self.force_n >= 0):
             raise ValueError(
                 f"SessionConfig.force_n must be a finite force ≥ 0 N, got {self.force_n!r}"
+            )
+        if self.expert is not None and (not isinstance(self.expert, str) or not self.expert):
+            raise ValueError(
+                f"SessionConfig.expert must be a controller spec such as 'ik_gravity', got "
+                f"{self.expert!r}"
+            )
+        if isinstance(self.beta, bool) or not (
+            isinstance(self.beta, int | float) and 0.0 <= self.beta <= 1.0
+        ):
+            raise ValueError(f"SessionConfig.beta must be in [0, 1], got {self.beta!r}")
+        if self.beta > 0 and self.expert is None:
+            raise ValueError(
+                f"SessionConfig.beta {self.beta!r} mixes in the expert, but no expert is set: "
+                "pass --expert SPEC (e.g. ik_gravity) or leave --beta at 0"
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"SessionConfig.seed must be an integer ≥ 0, got {self.seed!r}")
@@ -274,6 +293,7 @@ class RecordSession:
             # Unknown or unloadable controllers fail here, before anything is written.
             try:
                 controller = RecordingController(make_controller(cfg.controller))
+                expert = make_controller(cfg.expert) if cfg.expert is not None else None
             except (ValueError, NotImplementedError, FileNotFoundError) as e:
                 raise SessionError(str(e)) from e
             with FolderLock(out):
@@ -285,7 +305,7 @@ class RecordSession:
                         self.status.message(r.describe())
                         result.recovered.append(r.output.name)
                 self._install_signals()
-                self._record(out, manifest, binding, controller, recorder, result)
+                self._record(out, manifest, binding, controller, expert, recorder, result)
         finally:
             self._restore_signals()
             if binding.close is not None:
@@ -321,6 +341,7 @@ class RecordSession:
         manifest: Manifest,
         binding,
         controller: RecordingController,
+        expert,
         recorder: Recorder,
         result: SessionResult,
     ) -> None:
@@ -341,7 +362,9 @@ class RecordSession:
             keys = KeyButtons(source)
             source = keys
         sim = TeleopSim(cfg.task, gains=gains, force=force)
-        loop = TeleopLoop(sim, controller, source, safety=safety, clutch=clutch)
+        loop = TeleopLoop(
+            sim, controller, source, safety=safety, clutch=clutch, expert=expert, beta=cfg.beta
+        )
         common = {
             "task": cfg.task,
             "controller": cfg.controller,
@@ -357,6 +380,9 @@ class RecordSession:
             "success_hold_ticks": str(sim.task.success_hold_ticks),
             "state_spec": str(STATE_SPEC),
         }
+        if cfg.expert is not None:  # DAgger labels: which expert, how often it drives
+            common["expert"] = cfg.expert
+            common["beta"] = repr(float(cfg.beta))
         session_meta = session_metadata()
         viewer = self._open_viewer(sim) if cfg.viewer else None
         level = logging.getLogger(SAFETY_LOGGER).level
@@ -420,8 +446,12 @@ class RecordSession:
                 run.stopped = self._stop
                 break
             rec = ctx.loop.tick()
+            # The raw command (before safety) of whoever drove: the expert's is its label.
+            raw = ctx.controller.last
+            if ctx.loop.expert_drives:
+                raw = (rec.expert_q_command, rec.expert_tau_ff)
             # Paced to the wall clock a full queue drops (counted); unpaced the loop waits.
-            ctx.recorder.tick(rec, ctx.controller.last, wait=not ctx.realtime)
+            ctx.recorder.tick(rec, raw, wait=not ctx.realtime)
             run.ticks += 1
             self._record_tick_side_channels(ctx, run, rec)
             if run.ticks % 50 == 0 and not self._disk_ok(ctx):
@@ -457,6 +487,8 @@ class RecordSession:
             "started_at": started_at,
             **ctx.common,
         }
+        if ctx.loop.expert is not None:  # who drove this episode (drawn with probability β)
+            episode_meta["driver"] = "expert" if ctx.loop.expert_drives else "controller"
         sim, recorder = ctx.sim, ctx.recorder
         recorder.begin_episode(
             part, index, sim.model, sim.data, cfg.controller, ctx.session_meta, episode_meta, sim.t

@@ -85,8 +85,20 @@ class EpisodeStatus:
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
+EXPERT_DRAW_STREAM = 0xDA66E5
+"""Seeds the per-episode β draw apart from the episode's own stream: ``default_rng([seed,
+EXPERT_DRAW_STREAM])``, so adding an expert changes nothing else about an episode."""
+
+
 class TeleopLoop:
-    """One robot, one task, one controller, one input source."""
+    """One robot, one task, one controller, one input source.
+
+    With an ``expert`` (DAgger labels) the expert's command for the same observation is
+    computed every tick and recorded in the :class:`TickRecord` (``expert_q_command``,
+    ``expert_tau_ff``, before the safety layer). Who drives is drawn once per episode: the
+    expert with probability ``beta`` (``expert_drives``), the controller otherwise (then the
+    controller is not asked). Both are told the executed command (``sync``) every tick, so a
+    stateful expert (IK) labels from the trajectory actually executed."""
 
     def __init__(
         self,
@@ -95,9 +107,18 @@ class TeleopLoop:
         source: InputSource,
         safety: SafetyConfig | None = None,
         clutch: ClutchConfig | None = None,
+        expert: Controller | None = None,
+        beta: float = 0.0,
     ) -> None:
+        if not (0.0 <= beta <= 1.0):
+            raise ValueError(f"TeleopLoop beta must be in [0, 1], got {beta!r}")
+        if beta > 0 and expert is None:
+            raise ValueError("TeleopLoop beta > 0 mixes in the expert: pass an expert too")
         self.sim = sim
         self.controller = controller
+        self.expert = expert
+        self.beta = float(beta)
+        self.expert_drives = False
         self.source = source
         ix = sim.index
         self.safety = SafetyLayer(safety or SafetyConfig(), ix.q_lower, ix.q_upper, TORQUE_LIMITS)
@@ -118,6 +139,10 @@ class TeleopLoop:
         self.buttons.reset()
         self.safety.reset(q, pos, quat, self.sim.t)
         self.controller.reset(q)
+        if self.expert is not None:
+            self.expert.reset(q)
+            draw = np.random.default_rng([seed, EXPERT_DRAW_STREAM]).random()
+            self.expert_drives = bool(draw < self.beta)
         self.status = EpisodeStatus()
         self._frame_time = None
         self._grippers = np.zeros(2)
@@ -173,6 +198,8 @@ class TeleopLoop:
         sim = self.sim
         safe = self.safety.filter_command(q_cmd, tau_ff, obs.state[:14], hold=~verdict.ok)
         self.controller.sync(safe.q_target)
+        if self.expert is not None:
+            self.expert.sync(safe.q_target)
         result = sim.step(safe.q_target, safe.tau_ff, self._grippers)
         self._update_status(t, events)
         q1, qd1 = sim.joint_state()
@@ -200,10 +227,21 @@ class TeleopLoop:
         )
 
     def tick(self) -> TickRecord:
-        """Run one 50 Hz control tick with this loop's controller."""
+        """Run one 50 Hz control tick with this loop's controller (and expert, if any)."""
         obs = self.observe()
-        q_cmd, tau_ff = self.controller.act(obs, self.active)
-        return self.apply(q_cmd, tau_ff)
+        if self.expert is None:
+            q_cmd, tau_ff = self.controller.act(obs, self.active)
+            return self.apply(q_cmd, tau_ff)
+        active = self.active
+        label_q, label_tau = self.expert.act(obs, active)
+        label_q, label_tau = np.array(label_q, dtype=float), np.array(label_tau, dtype=float)
+        if self.expert_drives:
+            q_cmd, tau_ff = label_q, label_tau
+        else:
+            q_cmd, tau_ff = self.controller.act(obs, active)
+        rec = self.apply(q_cmd, tau_ff)
+        rec.expert_q_command, rec.expert_tau_ff = label_q, label_tau
+        return rec
 
     def _update_status(self, t: float, events: list[str]) -> None:
         st = self.status

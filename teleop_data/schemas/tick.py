@@ -27,7 +27,7 @@ finds 0 values in every tick of a file written without it.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 from teleop_data.contract import ENV_STATE_DIM, STATE_DIM, TASK_DIM, VR_DIM
 
@@ -247,11 +247,19 @@ CONTROL_TICK = TickSchema(TICK_FIELDS)
 
 def message_class(schema: TickSchema = CONTROL_TICK):
     """The protobuf class of ``schema``: the generated ``ControlTick`` for :data:`CONTROL_TICK`,
-    else one built from the table (same package, so ``Pose`` resolves)."""
+    else one built from the table (same package, so ``Pose`` resolves; one class per table)."""
     from teleop_data.schemas.teleop.v1 import teleop_pb2 as v1
 
     if schema is CONTROL_TICK or schema.fields == CONTROL_TICK.fields:
         return v1.ControlTick
+    return _built_class(schema.fields)
+
+
+@lru_cache(maxsize=8)
+def _built_class(fields: tuple[TickField, ...]):
+    from teleop_data.schemas.teleop.v1 import teleop_pb2 as v1
+
+    schema = TickSchema(fields)
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     pool = descriptor_pool.DescriptorPool()
