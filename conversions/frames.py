@@ -209,26 +209,17 @@ def build_pieces(
         )
     t = common.astype(np.int64) * period
     max_gap = int(round(config.max_tick_gap_s * 1e9))
-    if max_gap < period:
-        raise ValueError(
-            f"max_tick_gap_s {config.max_tick_gap_s} s is shorter than the control period "
-            f"{period / 1e9:g} s: no two ticks would ever join"
-        )
-    segments = split_on_gaps(t, max_gap)
-    for (_, prev_end), (next_start, _) in zip(segments[:-1], segments[1:], strict=True):
-        last, first = int(common[prev_end - 1]), int(common[next_start])
-        out.messages.append(
-            f"{name}: ticks {last + 1}–{first - 1} missing ({(first - last) * period / 1e9:.3f} s "
-            f"between recorded ticks, maximum age {config.max_tick_gap_s:g} s): split here"
-        )
+    segments = _segments(name, common, t, period, max_gap, config, out.messages)
     # Per-feature sources, gathered once for the whole recording.
-    vr = ticks.vr[ti]
-    state = ticks.state[ti]
-    task = ticks.task[ti]
-    env = ticks.env[ti]
-    action = action_values(rec, action_source)[ti]
-    hand = ticks.hand[ti]
-    wrench = rec.wrench.wrench[wi]
+    sources = {
+        OBS_VR: ticks.vr[ti],
+        OBS_STATE: ticks.state[ti],
+        OBS_TASK: ticks.task[ti],
+        OBS_ENV: ticks.env[ti],
+        ACTION: action_values(rec, action_source)[ti],
+        PRIV_WRENCH: rec.wrench.wrench[wi],
+        PRIV_HAND_POSE: ticks.hand[ti],
+    }
     for a, b in segments:
         t0, t_end = int(t[a]), int(t[b - 1]) + period
         dur = (t_end - t0) / 1e9
@@ -242,25 +233,9 @@ def build_pieces(
         ts = t[a:b]
         g = grid(t0, t_end, step)
         filled = int(np.count_nonzero(~np.isin(g, ts)))
-        n = g.size
-        frames = {
-            OBS_VR: _poses_at(ts, vr[a:b], g, QUAT_SLICES[OBS_VR]),
-            OBS_STATE: lerp_at(ts, state[a:b], g),
-            OBS_TASK: last_at_or_before(ts, task[a:b], g, max_gap),
-            OBS_ENV: _poses_at(ts, env[a:b], g, QUAT_SLICES[OBS_ENV]),
-            ACTION: last_at_or_before(ts, action[a:b], g, max_gap),
-            PRIV_WRENCH: lerp_at(ts, wrench[a:b], g),
-            PRIV_HAND_POSE: _poses_at(ts, hand[a:b], g, QUAT_SLICES[PRIV_HAND_POSE]),
-            PRIV_DYNAMICS: np.broadcast_to(dynamics, (n, dynamics.size)),
-        }
-        for k, v in frames.items():
-            v32 = np.ascontiguousarray(v, dtype=np.float32)
-            if not np.isfinite(v32).all():
-                row = int(np.flatnonzero(~np.isfinite(v32).all(axis=1))[0])
-                raise RecordingError(
-                    rec.path, f"{k} is not finite at grid time {(g[row] - t0) / 1e9:.3f} s"
-                )
-            frames[k] = v32
+        frames = _resample_piece(
+            rec, ts, g, {k: v[a:b] for k, v in sources.items()}, dynamics, max_gap
+        )
         if filled:
             out.messages.append(
                 f"{name}: {filled} grid point(s) had no tick of their own (dropped by the "
@@ -277,3 +252,61 @@ def build_pieces(
             )
         )
     return out
+
+
+def _segments(
+    name: str,
+    common: np.ndarray,
+    t: np.ndarray,
+    period: int,
+    max_gap: int,
+    config: ResampleConfig,
+    messages: list[str],
+) -> list[tuple[int, int]]:
+    """(start, end) index ranges of the gap-free runs of the ticks ``common`` at ``t`` (ns),
+    each split said in ``messages``."""
+    if max_gap < period:
+        raise ValueError(
+            f"max_tick_gap_s {config.max_tick_gap_s} s is shorter than the control period "
+            f"{period / 1e9:g} s: no two ticks would ever join"
+        )
+    segments = split_on_gaps(t, max_gap)
+    for (_, prev_end), (next_start, _) in zip(segments[:-1], segments[1:], strict=True):
+        last, first = int(common[prev_end - 1]), int(common[next_start])
+        messages.append(
+            f"{name}: ticks {last + 1}–{first - 1} missing ({(first - last) * period / 1e9:.3f} s "
+            f"between recorded ticks, maximum age {config.max_tick_gap_s:g} s): split here"
+        )
+    return segments
+
+
+def _resample_piece(
+    rec: EpisodeRecording,
+    ts: np.ndarray,
+    g: np.ndarray,
+    src: dict[str, np.ndarray],
+    dynamics: np.ndarray,
+    max_gap: int,
+) -> dict[str, np.ndarray]:
+    """One piece's features on the grid ``g`` (ns) from its ticks at ``ts`` (ns) and their
+    per-feature values ``src``, as finite float32 (RecordingError names the first that is
+    not)."""
+    frames = {
+        OBS_VR: _poses_at(ts, src[OBS_VR], g, QUAT_SLICES[OBS_VR]),
+        OBS_STATE: lerp_at(ts, src[OBS_STATE], g),
+        OBS_TASK: last_at_or_before(ts, src[OBS_TASK], g, max_gap),
+        OBS_ENV: _poses_at(ts, src[OBS_ENV], g, QUAT_SLICES[OBS_ENV]),
+        ACTION: last_at_or_before(ts, src[ACTION], g, max_gap),
+        PRIV_WRENCH: lerp_at(ts, src[PRIV_WRENCH], g),
+        PRIV_HAND_POSE: _poses_at(ts, src[PRIV_HAND_POSE], g, QUAT_SLICES[PRIV_HAND_POSE]),
+        PRIV_DYNAMICS: np.broadcast_to(dynamics, (g.size, dynamics.size)),
+    }
+    for k, v in frames.items():
+        v32 = np.ascontiguousarray(v, dtype=np.float32)
+        if not np.isfinite(v32).all():
+            row = int(np.flatnonzero(~np.isfinite(v32).all(axis=1))[0])
+            raise RecordingError(
+                rec.path, f"{k} is not finite at grid time {(g[row] - g[0]) / 1e9:.3f} s"
+            )
+        frames[k] = v32
+    return frames

@@ -543,27 +543,7 @@ def read_episode(
         topics.append(TOPIC_TF)
     if logs:
         topics += [TOPIC_LOG, TOPIC_SAFETY]
-    by_topic: dict[str, list] = {t: [] for t in topics}
-    try:
-        for msg in mcap_scan.iter_messages(data, topics, info.mcap_summary):
-            expected = TOPIC_SCHEMAS.get(msg.topic)
-            if msg.schema != expected:
-                raise RecordingError(
-                    path,
-                    f"topic {msg.topic} carries {msg.schema or 'no schema'}, expected {expected}",
-                )
-            m = MESSAGE_CLASSES[expected]()
-            m.ParseFromString(msg.data)
-            if msg.topic == TOPIC_TF:
-                by_topic[TOPIC_TF].append((msg.publish_time, m))
-            elif msg.topic in (TOPIC_TICK, TOPIC_WRENCH):
-                by_topic[msg.topic].append((m, msg.data))
-            else:
-                by_topic[msg.topic].append(m)
-    except RecordingError:
-        raise
-    except Exception as e:  # mcap/zstd/protobuf raise many types; all mean a damaged file
-        raise _damaged(path, e) from e
+    by_topic = _messages_by_topic(path, data, info, topics)
     if not by_topic[TOPIC_TICK]:
         raise RecordingError(path, f"no control ticks ({TOPIC_TICK}): nothing to convert")
     rec = EpisodeRecording(
@@ -601,6 +581,36 @@ def read_episode(
         period = info.control_period_ns
         rec.tf = _tf([(int(round(pt / period)), m) for pt, m in by_topic[TOPIC_TF]], path)
     return rec
+
+
+def _messages_by_topic(
+    path: Path, data: bytes, info: EpisodeInfo, topics: list[str]
+) -> dict[str, list]:
+    """The parsed messages of ``topics``, checked against their schemas: /tf as (publish time,
+    message), ticks and wrenches as (message, bytes) for the merged parse, others as
+    messages."""
+    by_topic: dict[str, list] = {t: [] for t in topics}
+    try:
+        for msg in mcap_scan.iter_messages(data, topics, info.mcap_summary):
+            expected = TOPIC_SCHEMAS.get(msg.topic)
+            if msg.schema != expected:
+                raise RecordingError(
+                    path,
+                    f"topic {msg.topic} carries {msg.schema or 'no schema'}, expected {expected}",
+                )
+            m = MESSAGE_CLASSES[expected]()
+            m.ParseFromString(msg.data)
+            if msg.topic == TOPIC_TF:
+                by_topic[TOPIC_TF].append((msg.publish_time, m))
+            elif msg.topic in (TOPIC_TICK, TOPIC_WRENCH):
+                by_topic[msg.topic].append((m, msg.data))
+            else:
+                by_topic[msg.topic].append(m)
+    except RecordingError:
+        raise
+    except Exception as e:  # mcap/zstd/protobuf raise many types; all mean a damaged file
+        raise _damaged(path, e) from e
+    return by_topic
 
 
 def find_episode_files(inputs: Iterable[Path | str]) -> tuple[list[Path], list[Path]]:

@@ -365,24 +365,7 @@ class RecordSession:
         loop = TeleopLoop(
             sim, controller, source, safety=safety, clutch=clutch, expert=expert, beta=cfg.beta
         )
-        common = {
-            "task": cfg.task,
-            "controller": cfg.controller,
-            "input": binding.name,
-            "input_config": _json(binding.config),
-            "force": _json(dataclasses.asdict(force)),
-            "gains": _json(dataclasses.asdict(gains)),
-            "safety": _json(dataclasses.asdict(safety)),
-            "clutch": _json(dataclasses.asdict(clutch)),
-            "visual": "False",  # the viewer shows a mirror; the physics model is recorded
-            "realtime": str(bool(cfg.realtime or binding.human)),
-            "max_duration_s": repr(sim.task.max_duration_s),
-            "success_hold_ticks": str(sim.task.success_hold_ticks),
-            "state_spec": str(STATE_SPEC),
-        }
-        if cfg.expert is not None:  # DAgger labels: which expert, how often it drives
-            common["expert"] = cfg.expert
-            common["beta"] = repr(float(cfg.beta))
+        common = _episode_common(cfg, binding, sim, force, gains, safety, clutch)
         session_meta = session_metadata()
         viewer = self._open_viewer(sim) if cfg.viewer else None
         level = logging.getLogger(SAFETY_LOGGER).level
@@ -416,13 +399,7 @@ class RecordSession:
                 manifest.upsert(entry)
                 manifest.save()
                 result.episodes.append(entry)
-                self.status.message(
-                    f"episode {k + 1}/{cfg.episodes} → {entry.file}: {entry.outcome}"
-                    + (f", marked {entry.marked}" if entry.marked else "")
-                    + f", success {entry.success}, {entry.duration_s:.2f} s, "
-                    f"{entry.ticks} ticks, {entry.messages} messages, "
-                    f"{human_bytes(entry.bytes)}, {entry.drops} dropped, {entry.wall_s:.2f} s wall"
-                )
+                self.status.message(f"episode {k + 1}/{cfg.episodes} → {_describe(entry)}")
         finally:
             term.__exit__(None, None, None)
             logging.getLogger(SAFETY_LOGGER).setLevel(level)
@@ -599,6 +576,42 @@ class RecordSession:
             started_at=run.started_at,
             wall_s=round(wall, 3),
         )
+
+
+def _episode_common(config: SessionConfig, binding, sim, force, gains, safety, clutch) -> dict:
+    """The part of every episode's ``episode`` metadata record that the session fixes: task,
+    controller (and expert), input, the force, PD, safety and clutch settings, the task's
+    limits."""
+    common = {
+        "task": config.task,
+        "controller": config.controller,
+        "input": binding.name,
+        "input_config": _json(binding.config),
+        "force": _json(dataclasses.asdict(force)),
+        "gains": _json(dataclasses.asdict(gains)),
+        "safety": _json(dataclasses.asdict(safety)),
+        "clutch": _json(dataclasses.asdict(clutch)),
+        "visual": "False",  # the viewer shows a mirror; the physics model is recorded
+        "realtime": str(bool(config.realtime or binding.human)),
+        "max_duration_s": repr(sim.task.max_duration_s),
+        "success_hold_ticks": str(sim.task.success_hold_ticks),
+        "state_spec": str(STATE_SPEC),
+    }
+    if config.expert is not None:  # DAgger labels: which expert, how often it drives
+        common["expert"] = config.expert
+        common["beta"] = repr(float(config.beta))
+    return common
+
+
+def _describe(entry: EpisodeEntry) -> str:
+    """One line about a finished episode."""
+    return (
+        f"{entry.file}: {entry.outcome}"
+        + (f", marked {entry.marked}" if entry.marked else "")
+        + f", success {entry.success}, {entry.duration_s:.2f} s, "
+        f"{entry.ticks} ticks, {entry.messages} messages, "
+        f"{human_bytes(entry.bytes)}, {entry.drops} dropped, {entry.wall_s:.2f} s wall"
+    )
 
 
 def _pace(wall0: float, sim_t: float) -> None:

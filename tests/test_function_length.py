@@ -1,0 +1,53 @@
+"""No function over 80 lines in recorders/, conversions/, teleop_data/ without a stated reason
+(issue #15): a ratchet over ``scripts/long_functions.py``'s scan. The known long ones below
+belong to other work in progress; split them (and drop them here) or state the reason with a
+``# long: <reason>`` comment on their ``def`` line."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+KNOWN_LONG = {
+    ("conversions/cli.py", "convert_parser"),
+    ("conversions/rerun_view.py", "view_from_dataset"),
+    ("conversions/rerun_view.py", "log_view"),
+    ("recorders/cli.py", "build_record_parser"),
+    ("recorders/recovery.py", "recover_part"),
+    ("recorders/writer.py", "writer_main"),
+}
+
+
+def _scan_module():
+    spec = importlib.util.spec_from_file_location(
+        "long_functions", ROOT / "scripts" / "long_functions.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("long_functions", mod)  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_no_new_function_over_80_lines_without_a_reason() -> None:
+    found = _scan_module().scan()
+    unexplained = {(f.path, f.name) for f in found if f.reason is None}
+    new = sorted(unexplained - KNOWN_LONG)
+    assert not new, f"split these into named steps, or state why with `# long: …`: {new}"
+
+
+def test_the_scan_finds_a_long_function(tmp_path) -> None:
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    body = "\n".join(f"    x{i} = {i}" for i in range(85))
+    (pkg / "m.py").write_text(
+        f"def long():\n{body}\n\n\ndef short():\n    return 1\n\n\n"
+        f"# long: a table\ndef tabled():\n{body}\n",
+        encoding="utf-8",
+    )
+    found = _scan_module().scan(["pkg"], 80, root=tmp_path)
+    assert [(f.name, f.lines, f.reason) for f in found] == [
+        ("long", 86, None),
+        ("tabled", 86, "a table"),
+    ]
