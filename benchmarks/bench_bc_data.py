@@ -160,7 +160,9 @@ def main() -> None:
         meta = LeRobotDatasetMetadata(repo, root=root)
         b = args.batch_size
         r = {
-            "load_lerobot": bench_loader(root, repo, meta, False, b, max(2, args.loader_batches // 5)),
+            "load_lerobot": bench_loader(
+                root, repo, meta, False, b, max(2, args.loader_batches // 5)
+            ),
             "load_fast": bench_loader(root, repo, meta, True, b, args.loader_batches),
             "update": bench_update(meta, root, repo, b, args.update_steps),
             "train_fast": bench_lerobot_train(root, repo, b, args.train_steps, True),
@@ -171,16 +173,21 @@ def main() -> None:
         write_section("bc-data", _report(r, args, meta))
 
 
+def _split(t: dict) -> str:
+    return f"updt_s {t['updt_s']:.3f}, data_s {t['data_s']:.3f}"
+
+
 def _report(r: dict, args, meta) -> str:
     upd = statistics.mean([r["update"], r["update_after"]])
     ratio = r["train_fast"]["sps"] / upd
     verdict = "met" if ratio >= TARGET_RATIO else "not met"
+    tr, root_flag = r["train_fast"], " --root DATASET" if args.root else ""
     return f"""## BC data path: LeRobot windows vs `fast_windows` (teleop_lstm)
 
-Machine: {machine()}; {torch.get_num_threads()} torch thread(s); shared with other jobs (load
-average at the end: {os.getloadavg()[0]:.1f}). Dataset: {meta.total_episodes} episodes,
+Machine: {machine()}; {torch.get_num_threads()} torch thread(s); shared with other jobs
+(load average at the end: {os.getloadavg()[0]:.1f}). Dataset: {meta.total_episodes} episodes,
 {meta.total_frames} frames. Default-size policy, windows of 32 frames + 33 actions, batch
-{args.batch_size}. Command: `python -m benchmarks.bench_bc_data{" --root DATASET" if args.root else ""}
+{args.batch_size}. Command: `python -m benchmarks.bench_bc_data{root_flag}
 --batch-size {args.batch_size}`.
 
 | what | samples/s |
@@ -188,7 +195,7 @@ average at the end: {os.getloadavg()[0]:.1f}). Dataset: {meta.total_episodes} ep
 | loader alone, LeRobot's windows (`fast_windows=false`) | {r["load_lerobot"]:.1f} |
 | loader alone, fast windows (one row a sample + the window step) | {r["load_fast"]:.1f} |
 | update alone (ready batches; mean of a run before and after `lerobot-train`) | {upd:.1f} |
-| `lerobot-train` end to end, fast windows (updt_s {r["train_fast"]["updt_s"]:.3f}, data_s {r["train_fast"]["data_s"]:.3f}) | {r["train_fast"]["sps"]:.1f} |
+| `lerobot-train` end to end, fast windows ({_split(tr)}) | {tr["sps"]:.1f} |
 
 End to end / update alone: **{ratio:.2f}** (target ≥ {TARGET_RATIO}: {verdict}). The loader alone
 is {r["load_fast"] / r["load_lerobot"]:.0f}× faster with the window step: LeRobot 0.6.1 queries the

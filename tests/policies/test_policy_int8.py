@@ -37,8 +37,10 @@ def rollout(policy: TeleopLSTMPolicy, frames: list[dict], dtype: str) -> torch.T
         {"tiny": True},
         {"tiny": True, "lstm_layers": 2, "activation": "gelu"},
         {"tiny": True, "history": 1, "activation": "silu"},
+        {"tiny": True, "action_mode": "relative", "relative_action_scale": 1.0},
+        {"tiny": True, "prev_action_input": False},
     ],
-    ids=["default", "tiny", "2-layer-gelu", "history1-silu"],
+    ids=["default", "tiny", "2-layer-gelu", "history1-silu", "relative", "no-prev-action"],
 )
 def test_int8_actions_match_fp32_within_tolerance(kw: dict) -> None:
     torch.manual_seed(0)
