@@ -1,5 +1,6 @@
 """Controllers that turn an observation into a joint command: IK+PD, IK+PD with gravity
-compensation, and the hook for a learned policy checkpoint.
+compensation, IK+PD with gravity compensation and a disturbance observer, and the hook for a
+learned policy checkpoint.
 
 Every controller returns ``(q_target (14,), tau_ff (14,))``; the loop passes it through the safety
 layer before the motor PD.
@@ -14,10 +15,13 @@ import mujoco
 import numpy as np
 
 from teleop_data.contract import OBS_STATE, OBS_TASK, OBS_VR, Observation, split_action, unpack_vr
+from teleop_data.dob import DOBConfig, MomentumObserver, compensation
 from teleop_data.ik import ArmIK, IKConfig
 from teleop_data.robot import GRIPPER_OPEN_M, RobotIndex, build_robot_spec
 
-CONTROLLERS: tuple[str, ...] = ("ik", "ik_gravity", "policy:PATH[@int8]")
+CLASSICAL_CONTROLLERS: tuple[str, ...] = ("ik", "ik_gravity", "ik_dob")
+"""The controllers built from the robot model alone (no checkpoint)."""
+CONTROLLERS: tuple[str, ...] = (*CLASSICAL_CONTROLLERS, "policy:PATH[@int8]")
 POLICY_DTYPES: tuple[str, ...] = ("float32", "int8")
 """Suffixes of ``policy:PATH@DTYPE``: the policy's ``inference_dtype`` for this run."""
 
@@ -50,6 +54,15 @@ class Controller(Protocol):
     def sync(self, q_command: np.ndarray) -> None:
         """Told the command that actually went to the motors (after the safety layer)."""
         ...
+
+
+class TorqueObserving(Protocol):
+    """Optional extra of a controller: the loop calls ``observe_torque`` after every tick's
+    physics, when the controller has it (``getattr``), with the mean motor torque (14,) N·m the
+    PD actually applied during that tick (after the torque limits' clipping) — what a real
+    joint's current sensing reports. The disturbance observer of ``ik_dob`` needs it."""
+
+    def observe_torque(self, tau: np.ndarray) -> None: ...
 
 
 class GravityModel:
@@ -97,9 +110,43 @@ class IKController:
             self.ik.reset(q_command)
 
 
+class DOBController(IKController):
+    """IK + joint PD + gravity compensation + a disturbance observer (``ik_dob``).
+
+    τ_ff = clip(g(q) − gain · τ̂_ext, ±τ_lim), where τ̂_ext is the low-passed generalised-momentum
+    observer estimate of the external joint torque (:mod:`teleop_data.dob`), from the measured
+    q, q̇ (``observation.state``) and the motor torque applied in the previous tick (told through
+    :meth:`observe_torque`). The observer runs on both arms whether they are engaged or holding.
+    """
+
+    def __init__(self, dob: DOBConfig | None = None, ik: IKConfig | None = None) -> None:
+        super().__init__(False, ik)
+        self.name = "ik_dob"
+        self.observer = MomentumObserver(dob)
+        self._tau_applied: np.ndarray | None = None
+
+    def reset(self, q: np.ndarray) -> None:
+        super().reset(q)
+        self.observer.reset()
+        self._tau_applied = None
+
+    def act(self, obs: Observation, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, quat = unpack_vr(obs.vr)
+        q_target = self.ik.solve(pos, quat, active=active)
+        q, qd = obs.state[:14], obs.state[14:]
+        estimate = self.observer.update(q, qd, self._tau_applied)
+        self._tau_applied = None
+        g = self.observer.dynamics.gravity(q)
+        return q_target, compensation(g, estimate, self.observer.config.gain)
+
+    def observe_torque(self, tau: np.ndarray) -> None:
+        self._tau_applied = np.array(tau, dtype=float)
+
+
 def make_controller(spec: str) -> Controller:
-    """``ik``, ``ik_gravity`` or ``policy:PATH`` (a LeRobot ``pretrained_model`` folder;
-    ``policy:PATH@int8`` / ``@float32`` sets the policy's ``inference_dtype`` for this run).
+    """``ik``, ``ik_gravity``, ``ik_dob`` or ``policy:PATH`` (a LeRobot ``pretrained_model``
+    folder; ``policy:PATH@int8`` / ``@float32`` sets the policy's ``inference_dtype`` for this
+    run).
 
     Raises ValueError naming the valid choices for anything else.
     """
@@ -107,6 +154,8 @@ def make_controller(spec: str) -> Controller:
         return IKController(False)
     if spec == "ik_gravity":
         return IKController(True)
+    if spec == "ik_dob":
+        return DOBController()
     if spec.startswith("policy:"):
         path, dtype = split_policy_spec(spec)
         return load_policy_controller(path, inference_dtype=dtype)

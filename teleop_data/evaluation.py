@@ -49,7 +49,7 @@ def controller_spec_error(controller: object) -> str | None:
     """Why ``controller`` is not a valid controller spec, or None when it is."""
     if not isinstance(controller, str):
         return f"controller must be a string, got {controller!r}"
-    if controller in ("ik", "ik_gravity"):
+    if controller in ("ik", "ik_gravity", "ik_dob"):  # controllers.CLASSICAL_CONTROLLERS
         return None
     if controller.startswith("policy:"):
         from teleop_data.controllers import split_policy_spec

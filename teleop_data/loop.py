@@ -160,6 +160,9 @@ class TeleopLoop:
         safe = self.safety.filter_command(q_cmd, tau_ff, obs.state[:14], hold=~verdict.ok)
         self.controller.sync(safe.q_target)
         result = sim.step(safe.q_target, safe.tau_ff, self._grippers)
+        observe_torque = getattr(self.controller, "observe_torque", None)  # TorqueObserving
+        if observe_torque is not None:
+            observe_torque(result.tau)
         self._update_status(t, events)
         q1, qd1 = sim.joint_state()
         hp, hq = sim.hand_poses()
