@@ -22,7 +22,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from importlib import metadata
 from typing import Any
@@ -64,24 +64,67 @@ def controller_spec_error(controller: object) -> str | None:
     return f"unknown controller {controller!r}; valid: {', '.join(CONTROLLERS)}"
 
 
+LABEL_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-+")
+"""Characters of a controller label (``LABEL=SPEC``): it names a file and a table row."""
+
+
+def split_label(entry: str) -> tuple[str, str]:
+    """``LABEL=SPEC`` → (LABEL, SPEC); a plain ``SPEC`` is its own label (``ik`` → (ik, ik)).
+
+    ``=`` counts as a label separator only when what precedes it is a valid label (letters,
+    digits, ``_ . - +``), so a ``policy:`` path holding ``=`` still works as a plain spec.
+    """
+    head, sep, tail = entry.partition("=")
+    if sep and head and set(head) <= LABEL_CHARS and not head.startswith("policy"):
+        return head, tail
+    return entry, entry
+
+
+def label_slug(label: str) -> str:
+    """A file-name-safe form of a controller label (``policy:a/b@int8`` → ``policy-a-b-int8``)."""
+    out = "".join(c if c in LABEL_CHARS else "-" for c in label).strip("-.")
+    return out or "controller"
+
+
 @dataclass
 class EvalConfig:
-    """One evaluation grid: a controller over ``tasks`` × ``forces_n`` (N at each palm).
+    """One evaluation grid: ``controllers`` × ``tasks`` × ``forces_n`` (N at each palm).
 
-    ``episodes`` per cell with seeds ``seed … seed + episodes − 1``; ``jobs`` worker processes
-    run cells in parallel (1: in this process).
+    Each controller is a spec (``ik``, ``ik_gravity``, ``ik_dob``, ``policy:PATH[@int8]``) or
+    ``LABEL=SPEC`` (the label names its rows and files). ``episodes`` per cell with seeds
+    ``seed … seed + episodes − 1``, the same for every controller and force (paired episodes);
+    ``jobs`` worker processes run cells in parallel (1: in this process). ``operator`` overrides
+    fields of the scripted operator (:mod:`teleop_data.operators.overrides`).
     """
 
-    controller: str = "ik"
+    controllers: tuple[str, ...] = ("ik",)
     tasks: tuple[str, ...] = TASKS
     forces_n: tuple[float, ...] = (0.0,)
     episodes: int = 50
     seed: int = 0
     jobs: int = 1
+    operator: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if (err := controller_spec_error(self.controller)) is not None:
-            raise ValueError(f"EvalConfig.controller: {err}")
+        ctrls = (self.controllers,) if isinstance(self.controllers, str) else self.controllers
+        ctrls = tuple(ctrls)
+        if not ctrls:
+            raise ValueError("EvalConfig.controllers must name at least one controller")
+        labels: dict[str, str] = {}
+        for entry in ctrls:
+            if not isinstance(entry, str):
+                raise ValueError(f"EvalConfig.controllers: {entry!r} is not a string")
+            label, spec = split_label(entry)
+            if (err := controller_spec_error(spec)) is not None:
+                raise ValueError(f"EvalConfig.controllers: {err}")
+            slug = label_slug(label)
+            if slug in labels:
+                raise ValueError(
+                    f"EvalConfig.controllers: {entry!r} and {labels[slug]!r} share the label "
+                    f"{slug!r}; name them apart with LABEL=SPEC"
+                )
+            labels[slug] = entry
+        self.controllers = ctrls
         tasks = (self.tasks,) if isinstance(self.tasks, str) else tuple(self.tasks)
         if not tasks:
             raise ValueError(f"EvalConfig.tasks must name at least one task; valid: {_tasks()}")
@@ -104,11 +147,24 @@ class EvalConfig:
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
                 raise ValueError(f"EvalConfig.{name} must be an integer ≥ {lo}, got {v!r}")
             setattr(self, name, int(v))
+        from teleop_data.operators.overrides import operator_config
+
+        try:
+            operator_config(self.operator)
+        except ValueError as e:
+            raise ValueError(f"EvalConfig.operator: {e}") from None
+        self.operator = {
+            k: list(v) if isinstance(v, tuple | list) else v for k, v in self.operator.items()
+        }
 
     @property
     def n_episodes_total(self) -> int:
         """Episodes over the whole grid."""
-        return len(self.tasks) * len(self.forces_n) * self.episodes
+        return len(self.controllers) * len(self.tasks) * len(self.forces_n) * self.episodes
+
+    def cells(self) -> list[tuple[str, str, float]]:
+        """The grid's cells as (controller entry, task, force N), controller-major."""
+        return [(c, t, f) for c in self.controllers for t in self.tasks for f in self.forces_n]
 
 
 def _tasks() -> str:
@@ -162,12 +218,16 @@ def run_cell(
     progress: Callable[[int], object] | None = None,
     *,
     verbose: bool = False,
+    operator: dict[str, Any] | None = None,
 ) -> dict:
     """Run one evaluation cell: ``episodes`` episodes of ``task`` under palm forces of
-    ``force_n`` N, with seeds ``seed + i``.
+    ``force_n`` N, with seeds ``seed + i``. ``controller`` is a spec or ``LABEL=SPEC``;
+    ``operator`` overrides fields of the scripted operator (validated; see
+    :func:`teleop_data.operators.overrides.operator_config`).
 
     ``progress(1)`` is called after every finished episode (e.g. ``tqdm.update``). Returns a
-    JSON-ready dict (NaN → None) with ``controller``, ``task``, ``force_n``, ``episodes``,
+    JSON-ready dict (NaN → None) with ``controller`` (the spec), ``label``, ``task``,
+    ``force_n``, ``episodes``,
     ``seeds``, the aggregates of :data:`CELL_METRICS` (see :func:`teleop_data.metrics.aggregate`
     for their fields and units), ``per_episode`` (each episode's metrics and seed) and ``wall_s``.
 
@@ -181,6 +241,7 @@ def run_cell(
     from teleop_data.loop import TeleopLoop, TickRecord
     from teleop_data.metrics import TraceRecorder, aggregate, episode_metrics
     from teleop_data.operators import make_operator
+    from teleop_data.operators.overrides import operator_config
     from teleop_data.robot import CONTROL_DT
     from teleop_data.sim import TeleopSim
 
@@ -189,9 +250,9 @@ def run_cell(
     t0 = time.perf_counter()
     with quiet_safety_log(verbose):
         sim = TeleopSim(task, force=ForceConfig(magnitude_n=float(force_n)))
-        ctrl = make_controller(controller)
-        operator = make_operator(task)
-        loop = TeleopLoop(sim, ctrl, operator)
+        label, spec = split_label(controller)
+        ctrl = make_controller(spec)
+        loop = TeleopLoop(sim, ctrl, make_operator(task, operator_config(operator)))
         capacity = int(math.ceil(sim.task.max_duration_s / CONTROL_DT)) + 1
         seeds = [int(seed) + i for i in range(episodes)]
         per_episode: list[dict] = []
@@ -219,7 +280,8 @@ def run_cell(
                 progress(1)
     agg = aggregate(metrics)
     cell = {
-        "controller": controller,
+        "controller": spec,
+        "label": label,
         "task": task,
         "force_n": float(force_n),
         "episodes": episodes,
@@ -263,29 +325,35 @@ def _worker_init(verbose: bool) -> None:
 
 
 def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False) -> dict:
-    """Run every (task, force) cell of ``config``; returns a JSON-ready dict.
+    """Run every (controller, task, force) cell of ``config``; returns a JSON-ready dict.
 
-    Output: ``{"config": asdict(config), "machine": machine_info(), "created": ISO-8601 UTC time,
-    "cells": [run_cell(...) for task in tasks for force in forces_n]}`` (cells in that order
-    whatever order they finish in). ``progress`` shows a tqdm bar over all episodes on stderr;
+    Output: ``{"config": asdict(config), "operator": the operator's full settings, "machine":
+    machine_info(), "created": ISO-8601 UTC time, "wall_s": seconds, "cells": [run_cell(...) for
+    controller in controllers for task in tasks for force in forces_n]}`` (cells in that order
+    whatever order they finish in). Every controller runs the same seeds in every cell, so the
+    cells pair up episode by episode. ``progress`` shows a tqdm bar over all episodes on stderr;
     with ``jobs > 1`` it advances per finished cell.
     """
     from tqdm import tqdm
 
+    from teleop_data.controllers import make_controller
+    from teleop_data.operators.overrides import operator_config
     from teleop_data.robot import menagerie_g1_xml
 
     # Fail before any bar or worker: a missing robot model or an unloadable policy would
     # otherwise surface only from inside the first cell (or from every worker at once).
     menagerie_g1_xml()
-    if config.controller.startswith("policy:"):
-        from teleop_data.controllers import make_controller
-
-        make_controller(config.controller)
+    for entry in config.controllers:
+        _, spec = split_label(entry)
+        if spec.startswith("policy:"):
+            make_controller(spec)
     created = datetime.now(UTC).isoformat(timespec="seconds")
-    grid = [(t, f) for t in config.tasks for f in config.forces_n]
+    t_start = time.perf_counter()
+    grid = config.cells()
+    names = ", ".join(split_label(c)[0] for c in config.controllers)
     bar = tqdm(
         total=config.n_episodes_total,
-        desc=f"evaluate {config.controller}",
+        desc=f"evaluate {names}",
         unit="ep",
         disable=not progress,
         file=sys.stderr,
@@ -295,43 +363,81 @@ def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False
     c = config
     try:
         if c.jobs == 1 or len(grid) == 1:
-            for i, (task, force) in enumerate(grid):
-                bar.set_postfix_str(f"{task} {force:g} N")
+            for i, (ctrl, task, force) in enumerate(grid):
+                bar.set_postfix_str(f"{split_label(ctrl)[0]} {task} {force:g} N")
                 cells[i] = run_cell(
-                    c.controller, task, force, c.episodes, c.seed, bar.update, verbose=verbose
+                    ctrl,
+                    task,
+                    force,
+                    c.episodes,
+                    c.seed,
+                    bar.update,
+                    verbose=verbose,
+                    operator=c.operator,
                 )
         else:
-            # spawn, not fork: the parent may hold threads (tqdm's monitor) and MuJoCo state.
-            ctx = multiprocessing.get_context("spawn")
-            with cf.ProcessPoolExecutor(
-                max_workers=min(c.jobs, len(grid)),
-                mp_context=ctx,
-                initializer=_worker_init,
-                initargs=(verbose,),
-            ) as pool:
-                futures = {
-                    pool.submit(
-                        run_cell, c.controller, task, force, c.episodes, c.seed, verbose=verbose
-                    ): i
-                    for i, (task, force) in enumerate(grid)
-                }
-                try:
-                    for fut in cf.as_completed(futures):
-                        i = futures[fut]
-                        cells[i] = fut.result()
-                        bar.update(c.episodes)
-                        bar.set_postfix_str(f"done {grid[i][0]} {grid[i][1]:g} N")
-                except BaseException:
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
+            _run_parallel(c, grid, cells, bar, verbose)
     finally:
         bar.close()
     return {
         "config": nan_to_none(asdict(config)),
+        "operator": nan_to_none(asdict(operator_config(config.operator))),
         "machine": machine_info(),
         "created": created,
+        "wall_s": time.perf_counter() - t_start,
         "cells": cells,
     }
+
+
+def _run_parallel(
+    c: EvalConfig, grid: list[tuple[str, str, float]], cells: list, bar, verbose: bool
+) -> None:
+    """Run the cells of ``grid`` in ``c.jobs`` spawned worker processes, into ``cells``."""
+    # spawn, not fork: the parent may hold threads (tqdm's monitor) and MuJoCo state.
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(
+        max_workers=min(c.jobs, len(grid)),
+        mp_context=ctx,
+        initializer=_worker_init,
+        initargs=(verbose,),
+    ) as pool:
+        futures = {
+            pool.submit(
+                run_cell,
+                ctrl,
+                task,
+                force,
+                c.episodes,
+                c.seed,
+                verbose=verbose,
+                operator=c.operator,
+            ): i
+            for i, (ctrl, task, force) in enumerate(grid)
+        }
+        try:
+            for fut in cf.as_completed(futures):
+                i = futures[fut]
+                cells[i] = fut.result()
+                bar.update(c.episodes)
+                ctrl, task, force = grid[i]
+                bar.set_postfix_str(f"done {split_label(ctrl)[0]} {task} {force:g} N")
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def split_by_controller(result: dict) -> dict[str, dict]:
+    """An :func:`evaluate` result as one result per controller, keyed by the label's file slug
+    (``{slug: result with only that controller's cells and config.controllers = [entry]}``), in
+    the config's controller order: what ``evaluate --out DIR`` writes, one JSON file each."""
+    out: dict[str, dict] = {}
+    for entry in result["config"]["controllers"]:
+        label, _ = split_label(entry)
+        part = {k: v for k, v in result.items() if k != "cells"}
+        part["config"] = {**result["config"], "controllers": [entry]}
+        part["cells"] = [c for c in result["cells"] if c.get("label", c["controller"]) == label]
+        out[label_slug(label)] = part
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -402,7 +508,7 @@ def format_table(result: dict) -> str:
         tr = c["tracking_error_cm"]
         rows.append(
             (
-                c["controller"],
+                c.get("label", c["controller"]),
                 c["task"],
                 f"{c['force_n']:g}",
                 str(c["episodes"]),

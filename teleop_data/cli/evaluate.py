@@ -1,4 +1,4 @@
-"""``evaluate``: score a controller in closed loop over tasks × external-force levels.
+"""``evaluate``: score controllers in closed loop over tasks × external-force levels.
 
 Runs the full teleoperation loop with the scripted operator (see :mod:`teleop_data.evaluation`),
 prints a markdown table and writes the results as JSON.
@@ -19,24 +19,33 @@ from teleop_data.contract import TASKS
 PROG = "evaluate"
 
 DESCRIPTION = """\
-Evaluate a teleoperation controller for the Unitree G1 arms in MuJoCo.
+Evaluate teleoperation controllers for the Unitree G1 arms in MuJoCo.
 
-For every task and external palm-force level (one cell each), run episodes of the full loop
-(scripted human operator, clutch, safety layer, controller, motor PD) and report the success
-rate, hand tracking and orientation error, joint smoothness and jerk, torque and energy, each
-with a 95 % interval. Prints a markdown table; --out writes everything as JSON (per-episode
-metrics included, NaN as null).
+For every controller, task and external palm-force level (one cell each), run episodes of the
+full loop (scripted human operator, clutch, safety layer, controller, motor PD) and report the
+success rate, hand tracking and orientation error, joint smoothness and jerk, torque and energy,
+each with a 95 % interval. Every controller runs the same episode seeds in every cell, so the
+results pair up episode by episode. Prints a markdown table; --out writes everything as JSON
+(per-episode metrics included, NaN as null); `report` turns saved JSON into the comparison tables
+and figures.
 """
 
 EPILOG = """\
 examples:
   evaluate --controller ik --task pick_place --episodes 50 --out results/ik.json
-  evaluate --controller ik_gravity --task all --force 0 15 30 40 --jobs 2 \\
-      --out results/ik_gravity.json --markdown results/ik_gravity.md
-  evaluate --controller policy:outputs/train/pretrained_model --task door --episodes 20
+  evaluate --controller ik ik_gravity ik_dob --task all --force 0 10 20 30 40 --seed 1000 \\
+      --jobs 2 --out results/compare/           # one JSON per controller in the folder
+  evaluate --controller ik BC=policy:outputs/bc/pretrained_model@int8 --task door --episodes 20
+  evaluate --controller ik_dob --operator speed_mps=0.3,0.4 reaction_delay_s=0.3 --task door
 
-Every controller and force level runs the same episode seeds (SEED, SEED+1, ...), so results
-of two runs with the same --seed and --episodes pair up episode by episode.
+Controllers: ik, ik_gravity, ik_dob, policy:PATH[@int8], each optionally LABEL=SPEC (the label
+names the rows and the output file). Every controller and force level runs the same episode
+seeds (SEED, SEED+1, ...), so results of two runs with the same --seed and --episodes pair up
+episode by episode too.
+--operator KEY=VALUE sets fields of the scripted operator (recorded in the JSON): speed_mps,
+reaction_delay_s, latency_s, tremor_hz, tremor_amp_m, overshoot_m take LO,HI (uniform per
+episode) or one number; rates_hz one or more rates; timestamp_jitter_s, tremor_amp_rad,
+overshoot_prob, regrip_prob, correction_gain, correction_limit_m one number.
 The robot model comes from mujoco_menagerie; offline, set MENAGERIE_ROOT to a folder holding
 unitree_g1/ (in this repository's CI: MENAGERIE_ROOT=../shared/menagerie).
 Exit status: 0 ok, 1 the evaluation could not run (robot model, policy), 2 bad arguments.
@@ -53,10 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--controller",
-        default="ik",
+        nargs="+",
+        default=["ik"],
         metavar="SPEC",
-        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder; append @int8 "
-        "for teleop_lstm's quantised CPU fast path); default: ik",
+        help="one or more of ik | ik_gravity | ik_dob | policy:PATH (a LeRobot pretrained_model "
+        "folder; append @int8 for teleop_lstm's quantised CPU fast path), each optionally "
+        "LABEL=SPEC; default: ik",
     )
     p.add_argument(
         "--task",
@@ -94,7 +105,21 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="worker processes, one cell each at a time (default: 1)",
     )
-    p.add_argument("--out", type=Path, metavar="FILE", help="write the results as JSON here")
+    p.add_argument(
+        "--operator",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override fields of the scripted operator (see below); recorded in the JSON",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="PATH",
+        help="write the results as JSON: PATH ending in .json gets everything in one file, any "
+        "other PATH is a folder that gets one <label>.json per controller",
+    )
     p.add_argument("--markdown", type=Path, metavar="FILE", help="also write the table here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -116,6 +141,15 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _outputs(out: Path, result: dict) -> list[tuple[Path, dict]]:
+    """(path, JSON) pairs for ``--out``: one file, or one per controller in a folder."""
+    if out.suffix == ".json":
+        return [(out, result)]
+    from teleop_data.evaluation import split_by_controller
+
+    return [(out / f"{slug}.json", part) for slug, part in split_by_controller(result).items()]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default ``sys.argv[1:]``); returns the exit status.
 
@@ -135,11 +169,17 @@ def _run(args: argparse.Namespace) -> int:
             tasks.append(t)
         else:
             return _fail(f"unknown task {t!r}; valid: {', '.join((*TASKS, 'all'))}", 2)
-    if (err := controller_spec_error(args.controller)) is not None:
-        return _fail(err, 2)
+    from teleop_data.evaluation import split_label
+    from teleop_data.operators.overrides import parse_overrides
+
+    for entry in args.controller:
+        if (err := controller_spec_error(split_label(entry)[1])) is not None:
+            return _fail(err, 2)
     try:
+        operator = parse_overrides(args.operator)
         config = EvalConfig(
-            controller=args.controller,
+            controllers=tuple(dict.fromkeys(args.controller)),
+            operator=operator,
             tasks=tuple(dict.fromkeys(tasks)),
             forces_n=tuple(dict.fromkeys(args.force)),
             episodes=args.episodes,
@@ -174,8 +214,9 @@ def _run(args: argparse.Namespace) -> int:
     table = format_table(result)
     print(table)
     if args.out is not None:
-        _write(args.out, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
-        print(f"wrote {args.out}", file=sys.stderr)
+        for path, part in _outputs(args.out, result):
+            _write(path, json.dumps(nan_to_none(part), indent=2, allow_nan=False) + "\n")
+            print(f"wrote {path}", file=sys.stderr)
     if args.markdown is not None:
         _write(args.markdown, table + "\n")
         print(f"wrote {args.markdown}", file=sys.stderr)

@@ -63,8 +63,18 @@ class OperatorConfig:
     correction_limit_m: float = 0.06
 
     def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            values = value if isinstance(value, tuple) else (value,)
+            for v in values:
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ValueError(
+                        f"OperatorConfig.{name} must hold finite numbers, got {value!r}"
+                    )
         if not self.rates_hz or any(r <= 0 for r in self.rates_hz):
             raise ValueError(f"OperatorConfig.rates_hz must be positive, got {self.rates_hz}")
+        for name in ("timestamp_jitter_s", "tremor_amp_rad", "correction_limit_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"OperatorConfig.{name} must be ≥ 0, got {getattr(self, name)}")
         for name in (
             "latency_s",
             "reaction_delay_s",

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from teleop_data.contract import TASKS
@@ -29,6 +30,7 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 SEED = 7
 CELL_KEYS = {
     "controller",
+    "label",
     "task",
     "force_n",
     "episodes",
@@ -135,17 +137,25 @@ def test_format_table_undefined_values(cell: dict) -> None:
 
 def test_eval_config_defaults() -> None:
     c = EvalConfig()
-    assert (c.controller, c.tasks, c.forces_n, c.episodes, c.seed, c.jobs) == (
-        "ik",
+    assert (c.controllers, c.tasks, c.forces_n, c.episodes, c.seed, c.jobs) == (
+        ("ik",),
         TASKS,
         (0.0,),
         50,
         0,
         1,
     )
-    c = EvalConfig(controller="policy:some/dir", tasks=["door"], forces_n=[0, 15])
+    c = EvalConfig(controllers="policy:some/dir", tasks=["door"], forces_n=[0, 15])
+    assert c.controllers == ("policy:some/dir",)
     assert c.tasks == ("door",) and c.forces_n == (0.0, 15.0)
     assert c.n_episodes_total == 100
+    c = EvalConfig(controllers=["ik", "BC=policy:a/b@int8"], tasks="door", forces_n=[0, 30])
+    assert c.n_episodes_total == 200
+    assert c.cells()[:3] == [
+        ("ik", "door", 0.0),
+        ("ik", "door", 30.0),
+        ("BC=policy:a/b@int8", "door", 0.0),
+    ]
 
 
 @pytest.mark.parametrize(
@@ -159,8 +169,12 @@ def test_eval_config_defaults() -> None:
         ({"forces_n": ()}, r"EvalConfig\.forces_n"),
         ({"tasks": ("door", "dance")}, r"unknown task 'dance'; valid: pick_place, door"),
         ({"tasks": ()}, r"EvalConfig\.tasks"),
-        ({"controller": "mpc"}, r"unknown controller 'mpc'; valid: ik, ik_gravity, policy:PATH"),
-        ({"controller": "policy:"}, r"EvalConfig\.controller: policy controller needs a path"),
+        ({"controllers": "mpc"}, r"unknown controller 'mpc'; valid: ik, ik_gravity, ik_dob, poli"),
+        ({"controllers": "policy:"}, r"EvalConfig\.controllers: policy controller needs a path"),
+        ({"controllers": ()}, r"EvalConfig\.controllers must name"),
+        ({"controllers": ("ik", "ik=ik_dob")}, r"share the label 'ik'"),
+        ({"operator": {"speed": 1.0}}, r"EvalConfig\.operator: unknown operator key 'speed'"),
+        ({"operator": {"speed_mps": [0.3, 0.1]}}, r"speed_mps must satisfy 0 ≤ lo ≤ hi"),
     ],
 )
 def test_eval_config_rejects(kwargs: dict, match: str) -> None:
@@ -171,8 +185,8 @@ def test_eval_config_rejects(kwargs: dict, match: str) -> None:
 def test_controller_names_match_make_controller() -> None:
     from teleop_data.controllers import make_controller
 
-    assert CONTROLLERS == ("ik", "ik_gravity", "policy:PATH[@int8]")
-    with pytest.raises(ValueError, match=r"valid: ik, ik_gravity, policy:PATH\[@int8\]"):
+    assert CONTROLLERS == ("ik", "ik_gravity", "ik_dob", "policy:PATH[@int8]")
+    with pytest.raises(ValueError, match=r"valid: ik, ik_gravity, ik_dob, policy:PATH\[@int8\]"):
         make_controller("mpc")
 
 
@@ -201,8 +215,8 @@ def test_cli_unknown_task() -> None:
 def test_cli_unknown_controller() -> None:
     line = assert_one_line_error(run_cli("--controller", "mpc", "--task", "door"), 2)
     assert (
-        line
-        == "evaluate: error: unknown controller 'mpc'; valid: ik, ik_gravity, policy:PATH[@int8]"
+        line == "evaluate: error: unknown controller 'mpc'; valid: ik, ik_gravity, ik_dob, "
+        "policy:PATH[@int8]"
     )
 
 
@@ -245,7 +259,9 @@ def test_cli_writes_json(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     result = json.loads(out.read_text())
-    assert set(result) == {"config", "machine", "created", "cells"}
+    assert set(result) == {"config", "operator", "machine", "created", "wall_s", "cells"}
+    assert result["config"]["operator"] == {}
+    assert result["operator"]["speed_mps"] == [0.16, 0.24]
     assert result["config"]["tasks"] == ["door"]
     assert result["config"]["forces_n"] == [0.0, 15.0]
     assert result["machine"]["python"] and result["machine"]["mujoco"]
@@ -276,3 +292,120 @@ def test_evaluate_parallel_matches_serial() -> None:
         c["per_episode"] for c in serial["cells"]
     ]
     assert parallel["config"]["jobs"] == 2
+
+
+# --------------------------------------------------------------------------------------------
+# Several controllers, paired seeds, operator overrides
+# --------------------------------------------------------------------------------------------
+
+
+def _forces_per_tick(controller: str, seed: int) -> tuple[dict, np.ndarray]:
+    """The layout and the palm forces of every tick of one 30 N door episode."""
+    from teleop_data.controllers import make_controller
+    from teleop_data.forces import ForceConfig
+    from teleop_data.loop import TeleopLoop
+    from teleop_data.operators import make_operator
+    from teleop_data.sim import TeleopSim
+
+    loop = TeleopLoop(
+        TeleopSim("door", force=ForceConfig(magnitude_n=30.0)),
+        make_controller(controller),
+        make_operator("door"),
+    )
+    layout = loop.reset(seed)
+    wrenches = [loop.tick().wrench for _ in range(100)]
+    return layout, np.array(wrenches)
+
+
+def test_paired_seeds_same_layout_and_forces_across_controllers() -> None:
+    # Pairing: the episode's layout and its force profile depend on the seed only, never on
+    # what the controller does, so the controllers face the same disturbance tick by tick.
+    layout_a, forces_a = _forces_per_tick("ik", 11)
+    layout_b, forces_b = _forces_per_tick("ik_dob", 11)
+    assert repr(layout_a) == repr(layout_b)
+    np.testing.assert_array_equal(forces_a, forces_b)
+    assert np.abs(forces_a).max() > 5.0  # the force is on
+    _, forces_c = _forces_per_tick("ik", 12)
+    assert not np.array_equal(forces_a, forces_c)
+
+
+def test_cli_several_controllers_to_a_folder(tmp_path: Path) -> None:
+    out = tmp_path / "compare"
+    proc = run_cli(
+        "--controller", "ik", "dob=ik_dob", "--task", "door", "--episodes", "2", "--seed", "5",
+        "--operator", "speed_mps=0.3", "reaction_delay_s=0.1,0.2",
+        "--out", str(out), "--no-progress",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["dob.json", "ik.json"]
+    a = json.loads((out / "ik.json").read_text())
+    b = json.loads((out / "dob.json").read_text())
+    assert a["config"]["controllers"] == ["ik"] and b["config"]["controllers"] == ["dob=ik_dob"]
+    assert [c["label"] for c in b["cells"]] == ["dob"] and b["cells"][0]["controller"] == "ik_dob"
+    for r in (a, b):
+        assert r["config"]["operator"] == {"speed_mps": [0.3, 0.3], "reaction_delay_s": [0.1, 0.2]}
+        assert r["operator"]["speed_mps"] == [0.3, 0.3]
+        assert r["operator"]["correction_gain"] == 2.5
+        assert r["cells"][0]["seeds"] == [5, 6]
+        assert [e["seed"] for e in r["cells"][0]["per_episode"]] == [5, 6]
+    assert "| dob | door | 0 | 2 |" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("item", "match"),
+    [
+        ("speed=0.3", r"unknown key 'speed'; valid keys: rates_hz \(default 72,80,90\), "),
+        ("speed_mps", "expects KEY=VALUE, got 'speed_mps'"),
+        ("speed_mps=fast", "speed_mps: 'fast' is not a number"),
+        ("speed_mps=0.1,0.2,0.3", "expected LO,HI or one number"),
+        ("speed_mps=0.3,0.1", "speed_mps must satisfy 0 ≤ lo ≤ hi"),
+        ("correction_gain=-1", "correction_gain must be ≥ 0"),
+        ("overshoot_prob=1.5", "overshoot_prob must be in \\[0, 1\\]"),
+        ("latency_s=nan", "latency_s: 'nan' is not a finite number"),
+        ("rates_hz=0", "rates_hz must be positive"),
+    ],
+)
+def test_operator_overrides_refused(item: str, match: str) -> None:
+    from teleop_data.operators.overrides import parse_overrides
+
+    with pytest.raises(ValueError, match=match):
+        parse_overrides([item])
+
+
+def test_operator_overrides_parsed() -> None:
+    from teleop_data.operators.overrides import operator_config, parse_overrides
+
+    got = parse_overrides(
+        [
+            "speed_mps=0.3",
+            "latency_s=0.01,0.02",
+            "rates_hz=60",
+            "correction_gain=0",
+            "regrip_prob=0",
+        ]
+    )
+    assert got == {
+        "speed_mps": (0.3, 0.3),
+        "latency_s": (0.01, 0.02),
+        "rates_hz": (60.0,),
+        "correction_gain": 0.0,
+        "regrip_prob": 0.0,
+    }
+    cfg = operator_config(got)
+    assert cfg.speed_mps == (0.3, 0.3) and cfg.rates_hz == (60.0,) and cfg.correction_gain == 0.0
+    assert cfg.tremor_hz == (8.0, 12.0)  # untouched fields keep their defaults
+
+
+def test_operator_override_changes_the_episode() -> None:
+    base = run_cell("ik", "door", 0.0, 1, 3)
+    slow = run_cell("ik", "door", 0.0, 1, 3, operator={"speed_mps": [0.05, 0.05]})
+    assert slow["per_episode"][0]["duration_s"] > base["per_episode"][0]["duration_s"] + 0.5
+
+
+def test_cli_bad_operator_refused_with_valid_names() -> None:
+    line = assert_one_line_error(run_cli("--operator", "tremor=2", "--task", "door"), 2)
+    assert "unknown key 'tremor'" in line
+    for key in ("speed_mps", "reaction_delay_s", "tremor_amp_m", "latency_s", "correction_gain"):
+        assert key in line
+    line = assert_one_line_error(run_cli("--operator", "speed_mps=-1", "--task", "door"), 2)
+    assert "speed_mps" in line and "lo ≤ hi" in line
