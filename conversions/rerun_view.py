@@ -367,27 +367,37 @@ def blueprint(view: EpisodeView):
     )
 
 
-def log_view(rec, view: EpisodeView, meshes: bool = True) -> None:
-    """Log ``view`` into the Rerun recording stream ``rec``."""
+def log_view(
+    rec,
+    view: EpisodeView,
+    meshes: bool = True,
+    *,
+    world: str = "world",
+    plots: str = "plots",
+    events: str = "events",
+) -> None:
+    """Log ``view`` into the Rerun recording stream ``rec``, under the entity roots ``world``,
+    ``plots`` and ``events`` (other roots put several episodes into one recording)."""
     import rerun as rr
 
     from teleop_data.robot import ARM_JOINTS
 
-    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    rec.log("description", rr.TextDocument(view.title), static=True)
+    rec.log(world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    description = "description" if world == "world" else f"{events}/description"
+    rec.log(description, rr.TextDocument(view.title), static=True)
     times = [
         rr.TimeColumn("frame", sequence=view.frame),
         rr.TimeColumn("time", duration=view.time_s),
     ]
     shapes = scene_shapes(view.model, meshes=meshes)
     for s in shapes:
-        base = f"world/bodies/{s.body}" if s.body else "world/scene"
+        base = f"{world}/bodies/{s.body}" if s.body else f"{world}/scene"
         _log_shape(rec, rr, f"{base}/{s.name}", s)
     names = view.bodies.names
     for b in sorted({s.body for s in shapes if s.body} & set(names)):
         k = names.index(b)
         rec.send_columns(
-            f"world/bodies/{b}",
+            f"{world}/bodies/{b}",
             indexes=times,
             columns=rr.Transform3D.columns(
                 translation=view.bodies.pos[:, k], quaternion=xyzw(view.bodies.quat[:, k])
@@ -397,7 +407,7 @@ def log_view(rec, view: EpisodeView, meshes: bool = True) -> None:
         sl = slice(7 * k, 7 * k + 7)
         for what, pose in (("target", view.target), ("actual", view.actual)):
             p, q = to_world(view.torso_pos, view.torso_quat, pose[:, sl][:, :3], pose[:, sl][:, 3:])
-            base = f"world/hands/{side}/{what}"
+            base = f"{world}/hands/{side}/{what}"
             rec.log(base, rr.TransformAxes3D(axis_length=0.05), static=True)
             rec.log(
                 base, rr.Points3D([[0, 0, 0]], colors=[COLORS[what]], radii=[0.008]), static=True
@@ -412,17 +422,17 @@ def log_view(rec, view: EpisodeView, meshes: bool = True) -> None:
                 ),
             )
             rec.log(
-                f"world/hands/{side}/{what}_trace",
+                f"{world}/hands/{side}/{what}_trace",
                 rr.LineStrips3D([p[ok]], colors=[COLORS[what]], radii=[0.002]),
                 static=True,
             )
         origin = view.force_origin[:, k]
         ok = np.isfinite(origin).all(axis=1)
         rec.log(
-            f"world/forces/{side}", rr.Arrows3D.from_fields(colors=[COLORS["force"]]), static=True
+            f"{world}/forces/{side}", rr.Arrows3D.from_fields(colors=[COLORS["force"]]), static=True
         )
         rec.send_columns(
-            f"world/forces/{side}",
+            f"{world}/forces/{side}",
             indexes=times,
             columns=rr.Arrows3D.columns(
                 origins=np.where(ok[:, None], origin, 0.0),
@@ -432,21 +442,21 @@ def log_view(rec, view: EpisodeView, meshes: bool = True) -> None:
         joints = [
             f"{side} " + j.removeprefix(f"{side}_").removesuffix("_joint") for j in ARM_JOINTS[sl]
         ]
-        _series(rec, rr, f"plots/position/{side}", view.q[:, sl], times, joints)
-        _series(rec, rr, f"plots/velocity/{side}", view.qd[:, sl], times, joints)
-        _series(rec, rr, f"plots/torque/{side}", view.torque[:, sl], times, joints)
-        _series(rec, rr, f"plots/target/{side}", view.q_target[:, sl], times, joints)
+        _series(rec, rr, f"{plots}/position/{side}", view.q[:, sl], times, joints)
+        _series(rec, rr, f"{plots}/velocity/{side}", view.qd[:, sl], times, joints)
+        _series(rec, rr, f"{plots}/torque/{side}", view.torque[:, sl], times, joints)
+        _series(rec, rr, f"{plots}/target/{side}", view.q_target[:, sl], times, joints)
         c = SIDE_COLORS[side]
         err = tracking_cm(view, k)
-        _series(rec, rr, f"plots/tracking/{side}", err, times, [f"{side} target − palm"], c)
+        _series(rec, rr, f"{plots}/tracking/{side}", err, times, [f"{side} target − palm"], c)
         f_abs = np.linalg.norm(view.force[:, k], axis=1)
-        _series(rec, rr, f"plots/force/{side}", f_abs, times, [f"{side} |F|"], c)
+        _series(rec, rr, f"{plots}/force/{side}", f_abs, times, [f"{side} |F|"], c)
         _series(
-            rec, rr, f"plots/gripper/{side}", view.grippers[:, k], times, [f"{side} gripper"], c
+            rec, rr, f"{plots}/gripper/{side}", view.grippers[:, k], times, [f"{side} gripper"], c
         )
     if view.events:
         rec.send_columns(
-            "events",
+            events,
             indexes=[
                 rr.TimeColumn("frame", sequence=[e[1] for e in view.events]),
                 rr.TimeColumn("time", duration=[e[0] for e in view.events]),

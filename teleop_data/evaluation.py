@@ -447,7 +447,7 @@ def split_by_controller(result: dict) -> dict[str, dict]:
 _DASH = "–"
 
 
-def _num(x: float | None) -> str:
+def format_number(x: float | None) -> str:
     """A number with about three significant digits, without exponents for table sizes."""
     if x is None or not math.isfinite(x):
         return _DASH
@@ -459,7 +459,7 @@ def _num(x: float | None) -> str:
     return f"{x:.2f}"
 
 
-def _mean_pm(stats: dict) -> str:
+def format_mean_ci(stats: dict) -> str:
     """``mean ± half-width`` of a 95 % interval (just the mean when the interval is undefined)."""
     mean = stats.get("mean")
     lo, hi = (stats.get("ci95") or [None, None])[:2]
@@ -470,7 +470,8 @@ def _mean_pm(stats: dict) -> str:
     return f"{_num(mean)} ± {_num((hi - lo) / 2)}"
 
 
-def _success(stats: dict) -> str:
+def format_success(stats: dict) -> str:
+    """Success rate as ``percent (lo–hi)`` of its 95 % interval (– when undefined)."""
     mean = stats.get("mean")
     if mean is None:
         return _DASH
@@ -480,6 +481,10 @@ def _success(stats: dict) -> str:
         text += f" ({100 * lo:.0f}–{100 * hi:.0f})"
     return text
 
+
+_num = format_number
+_mean_pm = format_mean_ci
+_success = format_success
 
 _HEADER = (
     "controller",
