@@ -436,6 +436,9 @@ def split_by_controller(result: dict) -> dict[str, dict]:
         part = {k: v for k, v in result.items() if k != "cells"}
         part["config"] = {**result["config"], "controllers": [entry]}
         part["cells"] = [c for c in result["cells"] if c.get("label", c["controller"]) == label]
+        # wall_s: this controller's cells; run_wall_s: the whole run they were part of.
+        part["wall_s"] = sum(float(c.get("wall_s") or 0.0) for c in part["cells"])
+        part["run_wall_s"] = result.get("wall_s")
         out[label_slug(label)] = part
     return out
 

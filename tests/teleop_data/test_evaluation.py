@@ -347,6 +347,8 @@ def test_cli_several_controllers_to_a_folder(tmp_path: Path) -> None:
         assert r["operator"]["speed_mps"] == [0.3, 0.3]
         assert r["operator"]["correction_gain"] == 2.5
         assert r["cells"][0]["seeds"] == [5, 6]
+        assert r["wall_s"] == pytest.approx(r["cells"][0]["wall_s"])
+        assert r["run_wall_s"] >= r["wall_s"]
         assert [e["seed"] for e in r["cells"][0]["per_episode"]] == [5, 6]
     assert "| dob | door | 0 | 2 |" in proc.stdout
 
