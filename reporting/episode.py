@@ -159,7 +159,9 @@ def tracking_figure(episodes: list[TracedEpisode], out: Path, title: str | None 
                 )
     first = episodes[0]
     for k, style in ((0, "-"), (1, "--")):
-        axf.plot(first.view.time_s, np.linalg.norm(first.view.force[:, k], axis=1), style, c="k")
+        f_abs = np.linalg.norm(first.view.force[:, k], axis=1)
+        axf.plot(first.view.time_s, f_abs, style, c="k", label=("left", "right")[k])
+    axf.legend(fontsize=7, loc="lower right")
     ax.set_ylabel("tracking error (cm)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")

@@ -102,7 +102,23 @@ def test_paired_episode_reproduces_the_evaluation(tmp_path: Path) -> None:
     png = tracking_figure(eps, tmp_path / "ts.png")
     assert png.read_bytes().startswith(PNG)
     rrd = save_side_by_side(eps, tmp_path / "paired.rrd", meshes=False)
-    assert rrd.stat().st_size > 50_000
+    rows = _rrd_rows(rrd)
+    for ep, root in zip(eps, ("ik", "dob"), strict=True):
+        assert rows[f"/world/{root}/bodies/right_gripper"]["temporal"] == ep.view.n
+        assert rows[f"/plots/{root}/tracking/left"]["temporal"] == ep.view.n
+    assert rows["/world/dob"]["static"] >= 1  # the side-by-side offset
+
+
+def _rrd_rows(path: Path) -> dict[str, dict[str, int]]:
+    """Rows per entity path of a saved recording, static and temporal."""
+    from collections import defaultdict
+
+    out: dict[str, dict[str, int]] = defaultdict(lambda: {"static": 0, "temporal": 0})
+    from rerun.experimental import RrdReader
+
+    for c in RrdReader(str(path)).store().stream():
+        out[str(c.entity_path)]["static" if c.is_static else "temporal"] += c.num_rows
+    return dict(out)
 
 
 def test_episode_cli_refuses_bad_input(capsys) -> None:
