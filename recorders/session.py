@@ -128,6 +128,12 @@ class RecordingController:
     def sync(self, q_command: np.ndarray) -> None:
         self.inner.sync(q_command)
 
+    def observe_torque(self, tau: np.ndarray) -> None:
+        """Passes the applied torque on (controllers.TorqueObserving, e.g. ``ik_dob``)."""
+        observe = getattr(self.inner, "observe_torque", None)
+        if observe is not None:
+            observe(tau)
+
 
 @dataclass
 class SessionResult:

@@ -8,6 +8,7 @@ layer before the motor PD.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Protocol
 
@@ -124,18 +125,29 @@ class DOBController(IKController):
         self.name = "ik_dob"
         self.observer = MomentumObserver(dob)
         self._tau_applied: np.ndarray | None = None
+        self._ticks = 0
+        self._warned = False
 
     def reset(self, q: np.ndarray) -> None:
         super().reset(q)
         self.observer.reset()
         self._tau_applied = None
+        self._ticks = 0
 
     def act(self, obs: Observation, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pos, quat = unpack_vr(obs.vr)
         q_target = self.ik.solve(pos, quat, active=active)
         q, qd = obs.state[:14], obs.state[14:]
+        if self._ticks > 0 and self._tau_applied is None and not self._warned:
+            self._warned = True
+            logging.getLogger(__name__).warning(
+                "ik_dob was not told the applied torque (observe_torque) after a tick: its "
+                "observer stands still and it acts as ik_gravity; a wrapper around the "
+                "controller must pass observe_torque on"
+            )
         estimate = self.observer.update(q, qd, self._tau_applied)
         self._tau_applied = None
+        self._ticks += 1
         g = self.observer.dynamics.gravity(q)
         return q_target, compensation(g, estimate, self.observer.config.gain)
 

@@ -148,3 +148,35 @@ def test_compensation_is_bounded_by_the_torque_limits() -> None:
 def test_dob_config_refuses_bad_values(kwargs, field) -> None:
     with pytest.raises(ValueError, match=f"DOBConfig.{field}"):
         DOBConfig(**kwargs)
+
+
+def test_a_recording_wrapper_passes_the_applied_torque_on(caplog) -> None:
+    from recorders.session import RecordingController
+
+    inner = make_controller("ik_dob")
+    loop = TeleopLoop(TeleopSim("door"), RecordingController(inner), HoldSource())
+    loop.reset(0)
+    for _ in range(3):
+        r = loop.tick()
+        np.testing.assert_array_equal(inner._tau_applied, r.tau)
+    assert "was not told the applied torque" not in caplog.text
+
+
+def test_ik_dob_warns_when_nobody_tells_it_the_torque(caplog) -> None:
+    from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+
+    ctrl = make_controller("ik_dob")
+    sim = TeleopSim("door")
+    sim.reset(0)
+    ctrl.reset(sim.joint_state()[0])
+    for _ in range(3):  # driven by hand, not by a TeleopLoop: nobody calls observe_torque
+        q, qd = sim.joint_state()
+        obs = Observation(
+            vr=pack_vr(*sim.hand_poses()),
+            state=pack_state(q, qd),
+            task=pack_task("door", np.zeros(2), np.ones(2, dtype=bool)),
+            environment_state=sim.environment_state(),
+        )
+        q_target, tau = ctrl.act(obs, np.ones(2, dtype=bool))
+        sim.step(q_target, tau, np.zeros(2))
+    assert caplog.text.count("was not told the applied torque") == 1
