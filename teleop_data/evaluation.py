@@ -324,7 +324,13 @@ def _worker_init(verbose: bool) -> None:
         logging.getLogger(_SAFETY_LOGGER).setLevel(logging.ERROR)
 
 
-def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False) -> dict:
+def evaluate(
+    config: EvalConfig,
+    progress: bool = True,
+    *,
+    verbose: bool = False,
+    on_controller: Callable[[str, dict], object] | None = None,
+) -> dict:
     """Run every (controller, task, force) cell of ``config``; returns a JSON-ready dict.
 
     Output: ``{"config": asdict(config), "operator": the operator's full settings, "machine":
@@ -332,7 +338,9 @@ def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False
     controller in controllers for task in tasks for force in forces_n]}`` (cells in that order
     whatever order they finish in). Every controller runs the same seeds in every cell, so the
     cells pair up episode by episode. ``progress`` shows a tqdm bar over all episodes on stderr;
-    with ``jobs > 1`` it advances per finished cell.
+    with ``jobs > 1`` it advances per finished cell. ``on_controller(slug, result)`` is called as
+    soon as every cell of a controller is done, with that controller's part of the result (as
+    :func:`split_by_controller` gives it), so a long run can save each controller on the way.
     """
     from tqdm import tqdm
 
@@ -361,11 +369,30 @@ def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False
     )
     cells: list[dict | None] = [None] * len(grid)
     c = config
+
+    def result(done: list[dict]) -> dict:
+        return {
+            "config": nan_to_none(asdict(config)),
+            "operator": nan_to_none(asdict(operator_config(config.operator))),
+            "machine": machine_info(),
+            "created": created,
+            "wall_s": time.perf_counter() - t_start,
+            "cells": done,
+        }
+
+    def store(i: int, cell: dict) -> None:
+        cells[i] = cell
+        entry = grid[i][0]
+        mine = [cells[k] for k, g in enumerate(grid) if g[0] == entry]
+        if on_controller is not None and all(x is not None for x in mine):
+            slug = label_slug(split_label(entry)[0])
+            on_controller(slug, split_by_controller(result(mine))[slug])
+
     try:
         if c.jobs == 1 or len(grid) == 1:
             for i, (ctrl, task, force) in enumerate(grid):
                 bar.set_postfix_str(f"{split_label(ctrl)[0]} {task} {force:g} N")
-                cells[i] = run_cell(
+                cell = run_cell(
                     ctrl,
                     task,
                     force,
@@ -375,24 +402,23 @@ def evaluate(config: EvalConfig, progress: bool = True, *, verbose: bool = False
                     verbose=verbose,
                     operator=c.operator,
                 )
+                store(i, cell)
         else:
-            _run_parallel(c, grid, cells, bar, verbose)
+            _run_parallel(c, grid, store, bar, verbose)
     finally:
         bar.close()
-    return {
-        "config": nan_to_none(asdict(config)),
-        "operator": nan_to_none(asdict(operator_config(config.operator))),
-        "machine": machine_info(),
-        "created": created,
-        "wall_s": time.perf_counter() - t_start,
-        "cells": cells,
-    }
+    return result(cells)
 
 
 def _run_parallel(
-    c: EvalConfig, grid: list[tuple[str, str, float]], cells: list, bar, verbose: bool
+    c: EvalConfig,
+    grid: list[tuple[str, str, float]],
+    store: Callable[[int, dict], None],
+    bar,
+    verbose: bool,
 ) -> None:
-    """Run the cells of ``grid`` in ``c.jobs`` spawned worker processes, into ``cells``."""
+    """Run the cells of ``grid`` in ``c.jobs`` spawned worker processes; ``store(i, cell)``
+    takes each as it finishes."""
     # spawn, not fork: the parent may hold threads (tqdm's monitor) and MuJoCo state.
     ctx = multiprocessing.get_context("spawn")
     with cf.ProcessPoolExecutor(
@@ -417,7 +443,7 @@ def _run_parallel(
         try:
             for fut in cf.as_completed(futures):
                 i = futures[fut]
-                cells[i] = fut.result()
+                store(i, fut.result())
                 bar.update(c.episodes)
                 ctrl, task, force = grid[i]
                 bar.set_postfix_str(f"done {split_label(ctrl)[0]} {task} {force:g} N")

@@ -120,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the results as JSON: PATH ending in .json gets everything in one file, any "
         "other PATH is a folder that gets one <label>.json per controller",
     )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --out FOLDER: keep the controllers whose <label>.json is already there from "
+        "the same tasks, forces, episodes, seed and operator, and run only the others",
+    )
     p.add_argument("--markdown", type=Path, metavar="FILE", help="also write the table here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -141,13 +147,39 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _outputs(out: Path, result: dict) -> list[tuple[Path, dict]]:
-    """(path, JSON) pairs for ``--out``: one file, or one per controller in a folder."""
-    if out.suffix == ".json":
-        return [(out, result)]
-    from teleop_data.evaluation import split_by_controller
+_SAME_RUN = ("tasks", "forces_n", "episodes", "seed", "operator")
+"""Config fields that must match for --resume to keep a controller's saved results."""
 
-    return [(out / f"{slug}.json", part) for slug, part in split_by_controller(result).items()]
+
+def _resume(config, folder: Path):
+    """(config with only the controllers still to run, or None; the kept results). ValueError
+    when a saved file was made with other settings."""
+    from dataclasses import asdict, replace
+
+    from teleop_data.evaluation import label_slug, split_label
+
+    want = json.loads(json.dumps(asdict(config)))
+    todo, kept = [], []
+    for entry in config.controllers:
+        path = folder / f"{label_slug(split_label(entry)[0])}.json"
+        if not path.is_file():
+            todo.append(entry)
+            continue
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        got = saved.get("config") or {}
+        diff = [k for k in _SAME_RUN if got.get(k) != want[k]]
+        if got.get("controllers") != [entry]:
+            diff.insert(0, "controllers")
+        if diff:
+            raise ValueError(
+                f"--resume: {path} was made with other {', '.join(diff)} "
+                f"({', '.join(f'{k}={got.get(k)!r}' for k in diff)}); move it away or drop --resume"
+            )
+        print(f"kept {path}", file=sys.stderr)
+        kept.append(saved)
+    if not todo:
+        return None, kept
+    return replace(config, controllers=tuple(todo)), kept
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,9 +221,29 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as e:
         return _fail(str(e), 2)
 
+    folder = args.out is not None and args.out.suffix != ".json"
+    if args.resume and not folder:
+        return _fail("--resume needs --out FOLDER (one JSON per controller)", 2)
+    kept: list[dict] = []
+    if args.resume:
+        try:
+            config, kept = _resume(config, args.out)
+        except ValueError as e:
+            return _fail(str(e), 2)
+        if config is None:
+            print(f"every controller is already in {args.out}: nothing to run", file=sys.stderr)
+            return 0
+
     # The heavy imports (MuJoCo, mink) only once the arguments are known to be good.
     from teleop_data.evaluation import evaluate, format_table, nan_to_none
     from teleop_data.robot import RobotModelError
+
+    def save(slug: str, part: dict) -> None:  # each controller as soon as it is complete
+        path = args.out / f"{slug}.json"
+        _write(path, json.dumps(nan_to_none(part), indent=2, allow_nan=False) + "\n")
+        print(f"wrote {path}", file=sys.stderr)
+
+    on_controller = save if folder else None
 
     t0 = time.perf_counter()
     try:
@@ -202,21 +254,25 @@ def _run(args: argparse.Namespace) -> int:
 
             logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
             with logging_redirect_tqdm():
-                result = evaluate(config, progress=not args.no_progress, verbose=True)
+                result = evaluate(
+                    config,
+                    progress=not args.no_progress,
+                    verbose=True,
+                    on_controller=on_controller,
+                )
         else:
-            result = evaluate(config, progress=not args.no_progress)
+            result = evaluate(config, progress=not args.no_progress, on_controller=on_controller)
     except (RobotModelError, NotImplementedError, FileNotFoundError) as e:  # FNF: policy:PATH
         return _fail(str(e), 1)
     except KeyboardInterrupt:
         return _fail("interrupted", 130)
     wall = time.perf_counter() - t0
 
-    table = format_table(result)
+    table = format_table([c for r in kept for c in r["cells"]] + result["cells"])
     print(table)
-    if args.out is not None:
-        for path, part in _outputs(args.out, result):
-            _write(path, json.dumps(nan_to_none(part), indent=2, allow_nan=False) + "\n")
-            print(f"wrote {path}", file=sys.stderr)
+    if args.out is not None and not folder:
+        _write(args.out, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
+        print(f"wrote {args.out}", file=sys.stderr)
     if args.markdown is not None:
         _write(args.markdown, table + "\n")
         print(f"wrote {args.markdown}", file=sys.stderr)

@@ -411,3 +411,39 @@ def test_cli_bad_operator_refused_with_valid_names() -> None:
         assert key in line
     line = assert_one_line_error(run_cli("--operator", "speed_mps=-1", "--task", "door"), 2)
     assert "speed_mps" in line and "lo ≤ hi" in line
+
+
+def test_cli_resume_runs_only_the_missing_controllers(tmp_path: Path) -> None:
+    out = tmp_path / "compare"
+    common = (
+        "--task",
+        "door",
+        "--episodes",
+        "1",
+        "--seed",
+        "4",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
+    first = run_cli("--controller", "ik", *common)
+    assert first.returncode == 0, first.stderr
+    saved = (out / "ik.json").read_bytes()
+    again = run_cli("--controller", "ik", "ik_gravity", "--resume", *common)
+    assert again.returncode == 0, again.stderr
+    assert f"kept {out / 'ik.json'}" in again.stderr
+    assert f"wrote {out / 'ik_gravity.json'}" in again.stderr
+    assert f"wrote {out / 'ik.json'}" not in again.stderr
+    assert (out / "ik.json").read_bytes() == saved  # untouched
+    assert (
+        "| ik | door | 0 | 1 |" in again.stdout and "| ik_gravity | door | 0 | 1 |" in again.stdout
+    )
+    done = run_cli("--controller", "ik", "ik_gravity", "--resume", *common)
+    assert done.returncode == 0 and "nothing to run" in done.stderr
+    other = run_cli(
+        "--controller", "ik", "--resume", *common[:-3], "--seed", "9", "--out", str(out)
+    )
+    line = assert_one_line_error(other, 2)
+    assert "was made with other seed" in line
+    line = assert_one_line_error(run_cli("--resume", "--out", str(tmp_path / "x.json")), 2)
+    assert "--resume needs --out FOLDER" in line
