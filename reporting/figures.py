@@ -88,15 +88,19 @@ def _save(fig, plt, out: Path) -> Path:
 
 
 def read_jsonl(path: Path) -> list[dict]:
-    """The JSON objects of a JSON-lines file, one a line (blank lines skipped). ValueError
-    naming the line for a line that is not a JSON object."""
+    """The JSON objects of a JSON-lines file, one a line (blank lines and a cut-off last line
+    skipped). ValueError naming the line for any other line that is not a JSON object."""
     rows = []
-    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
+    lines = Path(path).read_text(encoding="utf-8").splitlines()
+    last = max((n for n, line in enumerate(lines, start=1) if line.strip()), default=0)
+    for n, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
             row = json.loads(line)
         except json.JSONDecodeError as e:
+            if n == last:  # a line cut by a kill while the run was writing it
+                continue
             raise ValueError(f"{path}:{n}: not JSON ({e})") from None
         if not isinstance(row, dict):
             raise ValueError(f"{path}:{n}: expected a JSON object, got {type(row).__name__}")

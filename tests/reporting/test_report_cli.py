@@ -80,6 +80,8 @@ def test_learning_curve(tmp_path: Path, capsys) -> None:
     assert (
         "no row has 'reward'; keys present: step, success, tracking_cm" in capsys.readouterr().err
     )
+    log.write_text(log.read_text() + '{"step": 10000, "succ')  # cut by a kill: skipped
+    assert main(["curve", str(log), "--out", str(out)]) == 0
     log.write_text('{"step": 1}\n[1, 2]\n')
     assert main(["curve", str(log), "--out", str(out)]) == 1
     assert "ppo.jsonl:2: expected a JSON object" in capsys.readouterr().err
