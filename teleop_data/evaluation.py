@@ -43,13 +43,15 @@ CELL_METRICS: tuple[str, ...] = (
 )
 
 _SAFETY_LOGGER = "teleop_data.safety"
+_CLASSICAL = ("ik", "ik_gravity", "ik_dob")
+"""= controllers.CLASSICAL_CONTROLLERS, without importing MuJoCo and mink (tested equal)."""
 
 
 def controller_spec_error(controller: object) -> str | None:
     """Why ``controller`` is not a valid controller spec, or None when it is."""
     if not isinstance(controller, str):
         return f"controller must be a string, got {controller!r}"
-    if controller in ("ik", "ik_gravity", "ik_dob"):  # controllers.CLASSICAL_CONTROLLERS
+    if controller in _CLASSICAL:
         return None
     if controller.startswith("policy:"):
         from teleop_data.controllers import split_policy_spec
@@ -117,6 +119,11 @@ class EvalConfig:
             label, spec = split_label(entry)
             if (err := controller_spec_error(spec)) is not None:
                 raise ValueError(f"EvalConfig.controllers: {err}")
+            if label in _CLASSICAL and label != spec:
+                raise ValueError(
+                    f"EvalConfig.controllers: {entry!r} would label {spec} as the controller "
+                    f"{label}; choose another label"
+                )
             slug = label_slug(label)
             if slug in labels:
                 raise ValueError(

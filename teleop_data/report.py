@@ -374,8 +374,10 @@ def build_report(
     against ``baseline`` (when it is present), one table per task."""
     h = "#" * heading_level
     blocks = " and ".join(
-        ("without force (0 N)" if name == "0 N" else f"under force ({name}, pooled)")
-        for name, _ in _blocks(res, under_forces)
+        "without force (0 N)"
+        if name == "0 N"
+        else f"under force ({name}{', pooled' if len(fset) > 1 else ''})"
+        for name, fset in _blocks(res, under_forces)
     )
     parts = [
         provenance(res),

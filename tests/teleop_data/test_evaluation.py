@@ -172,7 +172,8 @@ def test_eval_config_defaults() -> None:
         ({"controllers": "mpc"}, r"unknown controller 'mpc'; valid: ik, ik_gravity, ik_dob, poli"),
         ({"controllers": "policy:"}, r"EvalConfig\.controllers: policy controller needs a path"),
         ({"controllers": ()}, r"EvalConfig\.controllers must name"),
-        ({"controllers": ("ik", "ik=ik_dob")}, r"share the label 'ik'"),
+        ({"controllers": ("ik", "ik.=ik_dob")}, r"share the label 'ik'"),
+        ({"controllers": ("ik=ik_dob",)}, r"would label ik_dob as the controller ik"),
         ({"operator": {"speed": 1.0}}, r"EvalConfig\.operator: unknown operator key 'speed'"),
         ({"operator": {"speed_mps": [0.3, 0.1]}}, r"speed_mps must satisfy 0 ≤ lo ≤ hi"),
     ],
@@ -183,9 +184,11 @@ def test_eval_config_rejects(kwargs: dict, match: str) -> None:
 
 
 def test_controller_names_match_make_controller() -> None:
-    from teleop_data.controllers import make_controller
+    from teleop_data.controllers import CLASSICAL_CONTROLLERS, make_controller
+    from teleop_data.evaluation import _CLASSICAL
 
     assert CONTROLLERS == ("ik", "ik_gravity", "ik_dob", "policy:PATH[@int8]")
+    assert _CLASSICAL == CLASSICAL_CONTROLLERS
     with pytest.raises(ValueError, match=r"valid: ik, ik_gravity, ik_dob, policy:PATH\[@int8\]"):
         make_controller("mpc")
 
