@@ -190,8 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     return _run(build_parser().parse_args(argv))
 
 
-def _run(args: argparse.Namespace) -> int:
-    from teleop_data.evaluation import EvalConfig, controller_spec_error
+def _config(args: argparse.Namespace):
+    """The EvalConfig the arguments ask for; ValueError with a one-line message if they are bad."""
+    from teleop_data.evaluation import EvalConfig, controller_spec_error, split_label
+    from teleop_data.operators.overrides import parse_overrides
 
     tasks: list[str] = []
     for t in args.task:
@@ -200,27 +202,26 @@ def _run(args: argparse.Namespace) -> int:
         elif t in TASKS:
             tasks.append(t)
         else:
-            return _fail(f"unknown task {t!r}; valid: {', '.join((*TASKS, 'all'))}", 2)
-    from teleop_data.evaluation import split_label
-    from teleop_data.operators.overrides import parse_overrides
-
+            raise ValueError(f"unknown task {t!r}; valid: {', '.join((*TASKS, 'all'))}")
     for entry in args.controller:
         if (err := controller_spec_error(split_label(entry)[1])) is not None:
-            return _fail(err, 2)
+            raise ValueError(err)
+    return EvalConfig(
+        controllers=tuple(dict.fromkeys(args.controller)),
+        operator=parse_overrides(args.operator),
+        tasks=tuple(dict.fromkeys(tasks)),
+        forces_n=tuple(dict.fromkeys(args.force)),
+        episodes=args.episodes,
+        seed=args.seed,
+        jobs=args.jobs,
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
-        operator = parse_overrides(args.operator)
-        config = EvalConfig(
-            controllers=tuple(dict.fromkeys(args.controller)),
-            operator=operator,
-            tasks=tuple(dict.fromkeys(tasks)),
-            forces_n=tuple(dict.fromkeys(args.force)),
-            episodes=args.episodes,
-            seed=args.seed,
-            jobs=args.jobs,
-        )
+        config = _config(args)
     except ValueError as e:
         return _fail(str(e), 2)
-
     folder = args.out is not None and args.out.suffix != ".json"
     if args.resume and not folder:
         return _fail("--resume needs --out FOLDER (one JSON per controller)", 2)
@@ -233,18 +234,46 @@ def _run(args: argparse.Namespace) -> int:
         if config is None:
             print(f"every controller is already in {args.out}: nothing to run", file=sys.stderr)
             return 0
+    try:
+        result, wall = _evaluate(config, args, folder)
+    except SystemExit as e:  # _evaluate's way out with a one-line error
+        return int(e.code)
+    from teleop_data.evaluation import format_table
 
+    table = format_table([c for r in kept for c in r["cells"]] + result["cells"])
+    print(table)
+    if args.out is not None and not folder:
+        _write_json(args.out, result)
+    if args.markdown is not None:
+        _write(args.markdown, table + "\n")
+        print(f"wrote {args.markdown}", file=sys.stderr)
+    n = config.n_episodes_total
+    print(
+        f"{n} episodes in {len(result['cells'])} cells, {wall:.1f} s wall "
+        f"({wall / n:.2f} s an episode)",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _write_json(path: Path, result: dict) -> None:
+    from teleop_data.evaluation import nan_to_none
+
+    _write(path, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
+    print(f"wrote {path}", file=sys.stderr)
+
+
+def _evaluate(config, args: argparse.Namespace, folder: bool) -> tuple[dict, float]:
+    """Run the evaluation (each controller saved into the --out folder as soon as it is done);
+    (result, wall s). Exits through SystemExit(code) after a one-line error."""
     # The heavy imports (MuJoCo, mink) only once the arguments are known to be good.
-    from teleop_data.evaluation import evaluate, format_table, nan_to_none
+    from teleop_data.evaluation import evaluate
     from teleop_data.robot import RobotModelError
 
-    def save(slug: str, part: dict) -> None:  # each controller as soon as it is complete
-        path = args.out / f"{slug}.json"
-        _write(path, json.dumps(nan_to_none(part), indent=2, allow_nan=False) + "\n")
-        print(f"wrote {path}", file=sys.stderr)
+    def save(slug: str, part: dict) -> None:
+        _write_json(args.out / f"{slug}.json", part)
 
-    on_controller = save if folder else None
-
+    kwargs = {"progress": not args.no_progress, "on_controller": save if folder else None}
     t0 = time.perf_counter()
     try:
         if args.verbose:
@@ -254,33 +283,14 @@ def _run(args: argparse.Namespace) -> int:
 
             logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
             with logging_redirect_tqdm():
-                result = evaluate(
-                    config,
-                    progress=not args.no_progress,
-                    verbose=True,
-                    on_controller=on_controller,
-                )
+                result = evaluate(config, verbose=True, **kwargs)
         else:
-            result = evaluate(config, progress=not args.no_progress, on_controller=on_controller)
+            result = evaluate(config, **kwargs)
     except (RobotModelError, NotImplementedError, FileNotFoundError) as e:  # FNF: policy:PATH
-        return _fail(str(e), 1)
+        raise SystemExit(_fail(str(e), 1)) from None
     except KeyboardInterrupt:
-        return _fail("interrupted", 130)
-    wall = time.perf_counter() - t0
-
-    table = format_table([c for r in kept for c in r["cells"]] + result["cells"])
-    print(table)
-    if args.out is not None and not folder:
-        _write(args.out, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
-        print(f"wrote {args.out}", file=sys.stderr)
-    if args.markdown is not None:
-        _write(args.markdown, table + "\n")
-        print(f"wrote {args.markdown}", file=sys.stderr)
-    print(
-        f"{config.n_episodes_total} episodes in {len(result['cells'])} cells, {wall:.1f} s wall",
-        file=sys.stderr,
-    )
-    return 0
+        raise SystemExit(_fail("interrupted", 130)) from None
+    return result, time.perf_counter() - t0
 
 
 if __name__ == "__main__":
