@@ -1,4 +1,4 @@
-"""``evaluate``: score a controller in closed loop over tasks × external-force levels.
+"""``evaluate``: score controllers in closed loop over tasks × external-force levels.
 
 Runs the full teleoperation loop with the scripted operator (see :mod:`teleop_data.evaluation`),
 prints a markdown table and writes the results as JSON.
@@ -19,24 +19,33 @@ from teleop_data.contract import TASKS
 PROG = "evaluate"
 
 DESCRIPTION = """\
-Evaluate a teleoperation controller for the Unitree G1 arms in MuJoCo.
+Evaluate teleoperation controllers for the Unitree G1 arms in MuJoCo.
 
-For every task and external palm-force level (one cell each), run episodes of the full loop
-(scripted human operator, clutch, safety layer, controller, motor PD) and report the success
-rate, hand tracking and orientation error, joint smoothness and jerk, torque and energy, each
-with a 95 % interval. Prints a markdown table; --out writes everything as JSON (per-episode
-metrics included, NaN as null).
+For every controller, task and external palm-force level (one cell each), run episodes of the
+full loop (scripted human operator, clutch, safety layer, controller, motor PD) and report the
+success rate, hand tracking and orientation error, joint smoothness and jerk, torque and energy,
+each with a 95 % interval. Every controller runs the same episode seeds in every cell, so the
+results pair up episode by episode. Prints a markdown table; --out writes everything as JSON
+(per-episode metrics included, NaN as null); `report` turns saved JSON into the comparison tables
+and figures.
 """
 
 EPILOG = """\
 examples:
   evaluate --controller ik --task pick_place --episodes 50 --out results/ik.json
-  evaluate --controller ik_gravity --task all --force 0 15 30 40 --jobs 2 \\
-      --out results/ik_gravity.json --markdown results/ik_gravity.md
-  evaluate --controller policy:outputs/train/pretrained_model --task door --episodes 20
+  evaluate --controller ik ik_gravity ik_dob --task all --force 0 10 20 30 40 --seed 1000 \\
+      --jobs 2 --out results/compare/           # one JSON per controller in the folder
+  evaluate --controller ik BC=policy:outputs/bc/pretrained_model@int8 --task door --episodes 20
+  evaluate --controller ik_dob --operator speed_mps=0.3,0.4 reaction_delay_s=0.3 --task door
 
-Every controller and force level runs the same episode seeds (SEED, SEED+1, ...), so results
-of two runs with the same --seed and --episodes pair up episode by episode.
+Controllers: ik, ik_gravity, ik_dob, policy:PATH[@int8], each optionally LABEL=SPEC (the label
+names the rows and the output file). Every controller and force level runs the same episode
+seeds (SEED, SEED+1, ...), so results of two runs with the same --seed and --episodes pair up
+episode by episode too.
+--operator KEY=VALUE sets fields of the scripted operator (recorded in the JSON): speed_mps,
+reaction_delay_s, latency_s, tremor_hz, tremor_amp_m, overshoot_m take LO,HI (uniform per
+episode) or one number; rates_hz one or more rates; timestamp_jitter_s, tremor_amp_rad,
+overshoot_prob, regrip_prob, correction_gain, correction_limit_m one number.
 The robot model comes from mujoco_menagerie; offline, set MENAGERIE_ROOT to a folder holding
 unitree_g1/ (in this repository's CI: MENAGERIE_ROOT=../shared/menagerie).
 Exit status: 0 ok, 1 the evaluation could not run (robot model, policy), 2 bad arguments.
@@ -53,10 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--controller",
-        default="ik",
+        nargs="+",
+        default=["ik"],
         metavar="SPEC",
-        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder; append @int8 "
-        "for teleop_lstm's quantised CPU fast path); default: ik",
+        help="one or more of ik | ik_gravity | ik_dob | policy:PATH (a LeRobot pretrained_model "
+        "folder; append @int8 for teleop_lstm's quantised CPU fast path), each optionally "
+        "LABEL=SPEC; default: ik",
     )
     p.add_argument(
         "--task",
@@ -94,7 +105,27 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="worker processes, one cell each at a time (default: 1)",
     )
-    p.add_argument("--out", type=Path, metavar="FILE", help="write the results as JSON here")
+    p.add_argument(
+        "--operator",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override fields of the scripted operator (see below); recorded in the JSON",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="PATH",
+        help="write the results as JSON: PATH ending in .json gets everything in one file, any "
+        "other PATH is a folder that gets one <label>.json per controller",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --out FOLDER: keep the controllers whose <label>.json is already there from "
+        "the same tasks, forces, episodes, seed and operator, and run only the others",
+    )
     p.add_argument("--markdown", type=Path, metavar="FILE", help="also write the table here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -116,6 +147,41 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+_SAME_RUN = ("tasks", "forces_n", "episodes", "seed", "operator")
+"""Config fields that must match for --resume to keep a controller's saved results."""
+
+
+def _resume(config, folder: Path):
+    """(config with only the controllers still to run, or None; the kept results). ValueError
+    when a saved file was made with other settings."""
+    from dataclasses import asdict, replace
+
+    from teleop_data.evaluation import label_slug, split_label
+
+    want = json.loads(json.dumps(asdict(config)))
+    todo, kept = [], []
+    for entry in config.controllers:
+        path = folder / f"{label_slug(split_label(entry)[0])}.json"
+        if not path.is_file():
+            todo.append(entry)
+            continue
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        got = saved.get("config") or {}
+        diff = [k for k in _SAME_RUN if got.get(k) != want[k]]
+        if got.get("controllers") != [entry]:
+            diff.insert(0, "controllers")
+        if diff:
+            raise ValueError(
+                f"--resume: {path} was made with other {', '.join(diff)} "
+                f"({', '.join(f'{k}={got.get(k)!r}' for k in diff)}); move it away or drop --resume"
+            )
+        print(f"kept {path}", file=sys.stderr)
+        kept.append(saved)
+    if not todo:
+        return None, kept
+    return replace(config, controllers=tuple(todo)), kept
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default ``sys.argv[1:]``); returns the exit status.
 
@@ -124,8 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     return _run(build_parser().parse_args(argv))
 
 
-def _run(args: argparse.Namespace) -> int:
-    from teleop_data.evaluation import EvalConfig, controller_spec_error
+def _config(args: argparse.Namespace):
+    """The EvalConfig the arguments ask for; ValueError with a one-line message if they are bad."""
+    from teleop_data.evaluation import EvalConfig, controller_spec_error, split_label
+    from teleop_data.operators.overrides import parse_overrides
 
     tasks: list[str] = []
     for t in args.task:
@@ -134,25 +202,78 @@ def _run(args: argparse.Namespace) -> int:
         elif t in TASKS:
             tasks.append(t)
         else:
-            return _fail(f"unknown task {t!r}; valid: {', '.join((*TASKS, 'all'))}", 2)
-    if (err := controller_spec_error(args.controller)) is not None:
-        return _fail(err, 2)
+            raise ValueError(f"unknown task {t!r}; valid: {', '.join((*TASKS, 'all'))}")
+    for entry in args.controller:
+        if (err := controller_spec_error(split_label(entry)[1])) is not None:
+            raise ValueError(err)
+    return EvalConfig(
+        controllers=tuple(dict.fromkeys(args.controller)),
+        operator=parse_overrides(args.operator),
+        tasks=tuple(dict.fromkeys(tasks)),
+        forces_n=tuple(dict.fromkeys(args.force)),
+        episodes=args.episodes,
+        seed=args.seed,
+        jobs=args.jobs,
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
-        config = EvalConfig(
-            controller=args.controller,
-            tasks=tuple(dict.fromkeys(tasks)),
-            forces_n=tuple(dict.fromkeys(args.force)),
-            episodes=args.episodes,
-            seed=args.seed,
-            jobs=args.jobs,
-        )
+        config = _config(args)
     except ValueError as e:
         return _fail(str(e), 2)
+    folder = args.out is not None and args.out.suffix != ".json"
+    if args.resume and not folder:
+        return _fail("--resume needs --out FOLDER (one JSON per controller)", 2)
+    kept: list[dict] = []
+    if args.resume:
+        try:
+            config, kept = _resume(config, args.out)
+        except ValueError as e:
+            return _fail(str(e), 2)
+        if config is None:
+            print(f"every controller is already in {args.out}: nothing to run", file=sys.stderr)
+            return 0
+    try:
+        result, wall = _evaluate(config, args, folder)
+    except SystemExit as e:  # _evaluate's way out with a one-line error
+        return int(e.code)
+    from teleop_data.evaluation import format_table
 
+    table = format_table([c for r in kept for c in r["cells"]] + result["cells"])
+    print(table)
+    if args.out is not None and not folder:
+        _write_json(args.out, result)
+    if args.markdown is not None:
+        _write(args.markdown, table + "\n")
+        print(f"wrote {args.markdown}", file=sys.stderr)
+    n = config.n_episodes_total
+    print(
+        f"{n} episodes in {len(result['cells'])} cells, {wall:.1f} s wall "
+        f"({wall / n:.2f} s an episode)",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _write_json(path: Path, result: dict) -> None:
+    from teleop_data.evaluation import nan_to_none
+
+    _write(path, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
+    print(f"wrote {path}", file=sys.stderr)
+
+
+def _evaluate(config, args: argparse.Namespace, folder: bool) -> tuple[dict, float]:
+    """Run the evaluation (each controller saved into the --out folder as soon as it is done);
+    (result, wall s). Exits through SystemExit(code) after a one-line error."""
     # The heavy imports (MuJoCo, mink) only once the arguments are known to be good.
-    from teleop_data.evaluation import evaluate, format_table, nan_to_none
+    from teleop_data.evaluation import evaluate
     from teleop_data.robot import RobotModelError
 
+    def save(slug: str, part: dict) -> None:
+        _write_json(args.out / f"{slug}.json", part)
+
+    kwargs = {"progress": not args.no_progress, "on_controller": save if folder else None}
     t0 = time.perf_counter()
     try:
         if args.verbose:
@@ -162,28 +283,14 @@ def _run(args: argparse.Namespace) -> int:
 
             logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
             with logging_redirect_tqdm():
-                result = evaluate(config, progress=not args.no_progress, verbose=True)
+                result = evaluate(config, verbose=True, **kwargs)
         else:
-            result = evaluate(config, progress=not args.no_progress)
+            result = evaluate(config, **kwargs)
     except (RobotModelError, NotImplementedError, FileNotFoundError) as e:  # FNF: policy:PATH
-        return _fail(str(e), 1)
+        raise SystemExit(_fail(str(e), 1)) from None
     except KeyboardInterrupt:
-        return _fail("interrupted", 130)
-    wall = time.perf_counter() - t0
-
-    table = format_table(result)
-    print(table)
-    if args.out is not None:
-        _write(args.out, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
-        print(f"wrote {args.out}", file=sys.stderr)
-    if args.markdown is not None:
-        _write(args.markdown, table + "\n")
-        print(f"wrote {args.markdown}", file=sys.stderr)
-    print(
-        f"{config.n_episodes_total} episodes in {len(result['cells'])} cells, {wall:.1f} s wall",
-        file=sys.stderr,
-    )
-    return 0
+        raise SystemExit(_fail("interrupted", 130)) from None
+    return result, time.perf_counter() - t0
 
 
 if __name__ == "__main__":
