@@ -211,7 +211,8 @@ def main() -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
-    from lerobot_policy_teleop_lstm.synthetic import make_synthetic_dataset
+
+    from tests.policies.synthetic import make_synthetic_dataset
 
     all_cpus = os.sched_getaffinity(0)
     cpu = pin_one_core()

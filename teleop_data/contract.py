@@ -1,9 +1,14 @@
-"""The observation/action contract (DESIGN §7): one definition for the recorder, the converter,
-the policy, the environment and the rollout.
+"""The observation/action contract (docs/design.md, "The observation/action contract"): one
+definition for the recorder, the converter, the policy, the environment and the rollout.
+
+The policy's half of it (feature keys, dimensions, task order, joint order) is defined in
+:mod:`teleop_lstm_constants`, which ships with the policy plugin so that the plugin stands alone,
+and is imported from there; this module adds the features no policy reads and the packing
+helpers.
 
 Frames and units: poses are in the robot torso frame (x forward, y left, z up), metres, unit
-quaternions wxyz; joint values in the actuated order of :data:`teleop_data.robot.ARM_JOINTS`
-(left arm then right arm), rad and rad/s; torques N·m.
+quaternions wxyz; joint values in the actuated order of :data:`ARM_JOINTS` (left arm then right
+arm; :data:`teleop_data.robot.ARM_JOINTS` is the same tuple), rad and rad/s; torques N·m.
 
 Features
 --------
@@ -30,13 +35,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from teleop_lstm_constants import (
+    ACTION,
+    ACTION_DIM,
+    ARM_JOINTS,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    STATE_DIM,
+    TASK_DIM,
+    TASKS,
+    VR_DIM,
+)
+from teleop_lstm_constants import POLICY_INPUTS as POLICY_INPUTS  # re-exported for the core
 
-TASKS: tuple[str, ...] = ("pick_place", "door", "bimanual_insert")
-
-VR_DIM = 14
-STATE_DIM = 28
-TASK_DIM = 6
-ACTION_DIM = 28
 ENV_STATE_DIM = 16
 WRENCH_DIM = 12
 HAND_POSE_DIM = 14
@@ -52,11 +64,7 @@ DYNAMICS_PARAMS: tuple[str, ...] = (
 )
 DYNAMICS_DIM = len(DYNAMICS_PARAMS)
 
-OBS_VR = "observation.vr"
-OBS_STATE = "observation.state"
-OBS_TASK = "observation.task"
 OBS_ENV = "observation.environment_state"
-ACTION = "action"
 PRIV_WRENCH = "privileged.wrench"
 PRIV_HAND_POSE = "privileged.hand_pose"
 PRIV_DYNAMICS = "privileged.dynamics"
@@ -71,12 +79,9 @@ FEATURE_DIMS: dict[str, int] = {
     PRIV_HAND_POSE: HAND_POSE_DIM,
     PRIV_DYNAMICS: DYNAMICS_DIM,
 }
-POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
 
 
 def _feature_names() -> dict[str, list[str]]:
-    from teleop_data.robot import ARM_JOINTS
-
     pose = [f"{s}_{c}" for s in ("left", "right") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
     names = {
         OBS_VR: pose,

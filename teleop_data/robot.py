@@ -26,21 +26,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-
-ARM_JOINTS: tuple[str, ...] = tuple(
-    f"{side}_{name}_joint"
-    for side in ("left", "right")
-    for name in (
-        "shoulder_pitch",
-        "shoulder_roll",
-        "shoulder_yaw",
-        "elbow",
-        "wrist_roll",
-        "wrist_pitch",
-        "wrist_yaw",
-    )
-)
-"""The 14 actuated joints in the order of ``observation.state`` and ``action``."""
+from teleop_lstm_constants import ARM_JOINTS  # the 14 actuated joints, state/action order
 
 SIDES: tuple[str, str] = ("left", "right")
 PALM_SITES: tuple[str, str] = ("left_palm", "right_palm")

@@ -15,7 +15,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the hub is never needed: local r
 def synthetic_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A finalized synthetic LeRobot v3 dataset (6 episodes of ~60 frames, fps 50) with the
     contract's features, repo_id :data:`REPO_ID`."""
-    from lerobot_policy_teleop_lstm.synthetic import make_synthetic_dataset
+    from synthetic import make_synthetic_dataset
 
     root = tmp_path_factory.mktemp("datasets") / "synthetic_g1_teleop"
     make_synthetic_dataset(root, repo_id=REPO_ID, episodes=6, frames=60, seed=0)

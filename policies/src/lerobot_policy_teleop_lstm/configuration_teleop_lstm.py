@@ -1,6 +1,6 @@
 """Configuration of the ``teleop_lstm`` policy (a LeRobot 0.6.1 ``PreTrainedConfig``).
 
-Inputs (the contract of :mod:`teleop_data.contract`): ``observation.vr`` (14), ``observation.state``
+Inputs (contract: :mod:`teleop_lstm_constants`): ``observation.vr`` (14), ``observation.state``
 (28) and ``observation.task`` (6); output ``action`` (28: 14 joint position targets in rad, then 14
 feed-forward torques in N·m). ``observation.environment_state`` and the ``privileged.*`` features of
 the dataset are never inputs: :meth:`TeleopLSTMConfig.validate_features` drops them.
@@ -17,8 +17,7 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
-
-from teleop_data.contract import (
+from teleop_lstm_constants import (
     ACTION,
     ACTION_DIM,
     OBS_STATE,

@@ -37,9 +37,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+from teleop_lstm_constants import ACTION_DIM, STATE_DIM, TASK_DIM, VR_DIM
 from torch import Tensor, nn
-
-from teleop_data.contract import ACTION_DIM, STATE_DIM, TASK_DIM, VR_DIM
 
 if TYPE_CHECKING:
     from .modeling_teleop_lstm import Carry, TeleopLSTMPolicy

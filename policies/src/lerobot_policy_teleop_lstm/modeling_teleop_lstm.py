@@ -33,9 +33,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
+from teleop_lstm_constants import ACTION, ACTION_DIM, OBS_STATE, OBS_TASK, OBS_VR, TASK_DIM
 from torch import Tensor, nn
-
-from teleop_data.contract import ACTION, ACTION_DIM, OBS_STATE, OBS_TASK, OBS_VR, TASK_DIM
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
 

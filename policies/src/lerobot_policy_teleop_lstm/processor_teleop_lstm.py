@@ -30,8 +30,7 @@ from lerobot.processor import (
     UnnormalizerProcessorStep,
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
-
-from teleop_data.contract import ACTION, OBS_STATE
+from teleop_lstm_constants import ACTION, OBS_STATE
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
 

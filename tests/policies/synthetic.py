@@ -1,4 +1,5 @@
-"""A small synthetic LeRobot v3 dataset with the contract's features, for tests and benchmarks.
+"""A small synthetic LeRobot v3 dataset with the contract's features, for tests and benchmarks
+(a test fixture: it lives here, not in the plugin's wheel).
 
 Not a simulation: smooth VR hand targets drive a fixed linear "pseudo-IK" map to joint targets,
 the joints follow their targets as a first-order lag, and the feed-forward torques are a fixed

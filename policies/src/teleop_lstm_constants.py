@@ -1,0 +1,60 @@
+"""The policy's half of the observation/action contract: feature keys, dimensions, joint order.
+
+The one definition of these names and sizes. The ``teleop_lstm`` plugin takes them from here (as
+LeRobot's own policies take theirs from ``lerobot.utils.constants``), and the core's
+``teleop_data.contract`` imports them from here and adds the rest (environment state,
+privileged features, packing helpers). A top-level module of the plugin's wheel, not a
+submodule of ``lerobot_policy_teleop_lstm``: importing anything inside that package first runs
+its ``__init__``, which must register the policy with LeRobot (``lerobot`` and ``torch``, ~10 s
+to import), and the core reads these constants in processes that never touch torch. Pure
+Python, no imports: see docs/design.md, "The policy plugin stands alone".
+
+Units and frames: poses in the robot torso frame (x forward, y left, z up), metres, unit
+quaternions wxyz; joints in :data:`ARM_JOINTS` order, rad and rad/s; torques N·m.
+"""
+
+from __future__ import annotations
+
+TASKS: tuple[str, ...] = ("pick_place", "door", "bimanual_insert")
+"""Task names, in the order of the one-hot in ``observation.task``."""
+
+ARM_SIDES: tuple[str, str] = ("left", "right")
+ARM_JOINT_NAMES: tuple[str, ...] = (
+    "shoulder_pitch",
+    "shoulder_roll",
+    "shoulder_yaw",
+    "elbow",
+    "wrist_roll",
+    "wrist_pitch",
+    "wrist_yaw",
+)
+"""The 7 joints of one arm, shoulder to wrist."""
+
+ARM_JOINTS: tuple[str, ...] = tuple(
+    f"{side}_{name}_joint" for side in ARM_SIDES for name in ARM_JOINT_NAMES
+)
+"""The 14 actuated joints (MJCF names of the Unitree G1) in the order of ``observation.state``
+and ``action``: left arm, then right arm."""
+
+N_JOINTS = len(ARM_JOINTS)  # 14
+
+OBS_VR = "observation.vr"
+OBS_STATE = "observation.state"
+OBS_TASK = "observation.task"
+ACTION = "action"
+
+VR_DIM = 2 * (3 + 4)  # per hand: target position (3, m) + quaternion wxyz (4)
+STATE_DIM = 2 * N_JOINTS  # joint positions (rad), then velocities (rad/s)
+TASK_DIM = len(TASKS) + 2 + 1  # task one-hot, gripper commands in [0, 1] (2), engaged flag
+ACTION_DIM = 2 * N_JOINTS  # joint position targets (rad), then feed-forward torques (N·m)
+
+POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
+"""The features a policy may read, in this order; everything else in a dataset is not an input."""
+
+POLICY_FEATURE_DIMS: dict[str, int] = {
+    OBS_VR: VR_DIM,
+    OBS_STATE: STATE_DIM,
+    OBS_TASK: TASK_DIM,
+    ACTION: ACTION_DIM,
+}
+"""Length of each policy input and of the action (every one a flat float32 vector)."""
