@@ -19,20 +19,30 @@ from teleop_data.robot import GRIPPER_OPEN_M, RobotIndex, build_robot_spec
 
 CONTROLLERS: tuple[str, ...] = ("ik", "ik_gravity", "policy:PATH[@int8]")
 POLICY_DTYPES: tuple[str, ...] = ("float32", "int8")
-"""Suffixes of ``policy:PATH@DTYPE``: the policy's ``inference_dtype`` for this run."""
+"""Suffixes of ``policy:PATH@DTYPE``: the policy's ``inference_dtype`` for this run. Without
+one, a policy that has the option rolls out in int8 on CPU (float32 where int8 cannot be built)."""
 
 
 def split_policy_spec(spec: str) -> tuple[str, str | None]:
-    """``policy:PATH[@DTYPE]`` → (PATH, DTYPE or None). Raises ValueError for an empty path."""
+    """``policy:PATH[@DTYPE]`` → (PATH, DTYPE or None).
+
+    The text after the last ``@`` is a suffix unless it holds a ``/`` or ``PATH@TEXT`` is an
+    existing folder (a path with an ``@`` in it). Raises ValueError for an empty path or an
+    unknown suffix, naming the valid ones."""
     path = spec.removeprefix("policy:")
     dtype = None
     head, sep, tail = path.rpartition("@")
-    if sep and tail in POLICY_DTYPES:
+    valid = ", ".join(f"@{d}" for d in POLICY_DTYPES)
+    if sep and "/" not in tail and not Path(path).expanduser().is_dir():
+        if tail not in POLICY_DTYPES:
+            raise ValueError(
+                f"policy:{path}: unknown suffix @{tail}; valid suffixes: {valid} (none: int8 on "
+                "CPU when a C compiler is present, else float32)"
+            )
         path, dtype = head, tail
     if not path:
         raise ValueError(
-            "policy controller needs a path: policy:PATH/TO/pretrained_model "
-            f"(optionally @{'|@'.join(POLICY_DTYPES)})"
+            f"policy controller needs a path: policy:PATH/TO/pretrained_model (optionally {valid})"
         )
     return path, dtype
 
@@ -116,21 +126,23 @@ def make_controller(spec: str) -> Controller:
 class PolicyController:
     """A LeRobot policy checkpoint as a controller, in place of IK+PD (same loop, same safety).
 
-    Loaded through LeRobot's factory (its plugin discovery imports the ``teleop_lstm`` package):
-    ``get_policy_class(type).from_pretrained(path, strict=True)`` and
-    ``make_pre_post_processors(config, pretrained_path=path)``. Each tick: the observation as
-    float32 tensors (1, D) → preprocessor (normalisation) → ``select_action`` (the policy carries
-    its recurrent state) → postprocessor → (q_target (14,) rad, tau_ff (14,) N·m) as float64.
+    Loaded through LeRobot's factory (its plugin discovery imports the ``teleop_lstm`` package),
+    after the checks of :mod:`teleop_data.policy_checkpoint`, so that a broken or incompatible
+    checkpoint fails here, in one :class:`PolicyLoadError` line, before any episode starts.
+    Each tick: the observation as float32 tensors (1, D) → preprocessor (normalisation) →
+    ``select_action`` (the policy carries its recurrent state) → postprocessor → (q_target (14,)
+    rad, tau_ff (14,) N·m) as float64.
 
     An arm that is not ``active`` holds the last joint command that reached the motors (from
     :meth:`sync`), as the Controller protocol asks: the policy sees only whether *any* arm is
     engaged. The policy still runs every tick so its state follows the episode. Rollout uses one
     torch thread (``torch.set_num_threads(num_threads)``, process-wide).
 
-    ``inference_dtype`` overrides the checkpoint's ``config.inference_dtype`` for policies that
-    have one (teleop_lstm: ``"float32"`` or ``"int8"``, the quantised CPU fast path), as the
-    spec ``policy:PATH@int8`` does; None keeps the saved value (the folder's config.json, set
-    at training with ``--policy.inference_dtype=int8``), as a plain ``policy:PATH`` does.
+    ``inference_dtype`` (``"float32"`` or ``"int8"``, as the spec ``policy:PATH@int8`` gives)
+    overrides the checkpoint's ``config.inference_dtype`` for policies that have one
+    (teleop_lstm). None, as a plain ``policy:PATH`` gives: int8 (the quantised fast path) on CPU,
+    or float32 with one warning in the log when int8 cannot be built here (no C compiler); on
+    other devices the saved value. Training and checkpoints are always float32.
     """
 
     PRETRAINED_FILES: tuple[str, ...] = (
@@ -166,40 +178,23 @@ class PolicyController:
         num_threads: int = 1,
         inference_dtype: str | None = None,
     ) -> None:
+        from teleop_data import policy_checkpoint as ck
+
         folder = self.check_folder(path)
+        label = f"policy:{path}"
         import torch
-        from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
-        from lerobot.utils.import_utils import register_third_party_plugins
 
         torch.set_num_threads(num_threads)
-        register_third_party_plugins()  # imports installed lerobot_policy_* plugins
-        try:
-            config = PreTrainedConfig.from_pretrained(folder)
-        except ValueError as e:
-            raise ValueError(
-                f"policy:{path}: cannot read {folder / 'config.json'} ({e}); is the policy's "
-                "LeRobot plugin (for teleop_lstm: lerobot_policy_teleop_lstm) installed?"
-            ) from e
+        config = ck.read_config(folder, label)
+        ck.check_features(config, label)
         config.device = device
-        if inference_dtype is not None:
-            if not hasattr(config, "inference_dtype"):
-                raise ValueError(
-                    f"policy:{path}: a {config.type} policy has no inference_dtype option; "
-                    "leave inference_dtype unset"
-                )
-            config.inference_dtype = inference_dtype
-            config.__post_init__()  # validates the value (and says which are valid)
-        self.config = config
-        self.policy = get_policy_class(config.type).from_pretrained(
-            folder, config=config, strict=True
+        auto_int8 = ck.choose_inference_dtype(config, inference_dtype, device)
+        self.policy = ck.load_policy(folder, config, label)
+        self.preprocessor, self.postprocessor = ck.load_processors(folder, config, device, label)
+        ck.settle_inference_dtype(
+            self.policy, self.preprocessor, self.postprocessor, auto_int8, label
         )
-        self.policy.eval()
-        self.preprocessor, self.postprocessor = make_pre_post_processors(
-            config,
-            pretrained_path=str(folder),
-            preprocessor_overrides={"device_processor": {"device": device}},
-        )
+        self.config = self.policy.config
         self.name = f"policy:{config.type}"
         self.path = folder
         self._torch = torch
@@ -230,5 +225,7 @@ class PolicyController:
 
 def load_policy_controller(path: str, inference_dtype: str | None = None) -> Controller:
     """Load a LeRobot policy checkpoint (a ``pretrained_model`` folder) as a controller, through
-    LeRobot's factory, so the core never imports ``policies/``."""
+    LeRobot's factory, so the core never imports ``policies/``. Raises FileNotFoundError (files
+    missing) or :class:`~teleop_data.policy_checkpoint.PolicyLoadError` (one line: what is wrong
+    with the checkpoint)."""
     return PolicyController(path, inference_dtype=inference_dtype)

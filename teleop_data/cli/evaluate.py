@@ -165,7 +165,7 @@ def _run(args: argparse.Namespace) -> int:
                 result = evaluate(config, progress=not args.no_progress, verbose=True)
         else:
             result = evaluate(config, progress=not args.no_progress)
-    except (RobotModelError, NotImplementedError, FileNotFoundError) as e:  # FNF: policy:PATH
+    except (RobotModelError, NotImplementedError, OSError) as e:  # OSError: policy:PATH
         return _fail(str(e), 1)
     except KeyboardInterrupt:
         return _fail("interrupted", 130)

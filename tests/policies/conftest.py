@@ -27,3 +27,22 @@ def synthetic_meta(synthetic_root: Path):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     return LeRobotDatasetMetadata(REPO_ID, root=synthetic_root)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory, synthetic_meta) -> Path:
+    """A pretrained_model folder (untrained tiny policy, processors with the synthetic stats)."""
+    import torch
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+    from policy_helpers import make_config
+
+    torch.manual_seed(0)
+    cfg = make_config()
+    policy = TeleopLSTMPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=synthetic_meta.stats)
+    path = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
+    policy.save_pretrained(path)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+    return path

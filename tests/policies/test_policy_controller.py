@@ -7,27 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from policy_helpers import make_config
 
 from teleop_data.controllers import PolicyController, make_controller
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory, synthetic_meta) -> Path:
-    """A pretrained_model folder (untrained tiny policy, processors with the synthetic stats)."""
-    import torch
-    from lerobot.policies.factory import make_pre_post_processors
-    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
-
-    torch.manual_seed(0)
-    cfg = make_config()
-    policy = TeleopLSTMPolicy(cfg)
-    pre, post = make_pre_post_processors(cfg, dataset_stats=synthetic_meta.stats)
-    path = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
-    policy.save_pretrained(path)
-    pre.save_pretrained(path)
-    post.save_pretrained(path)
-    return path
 
 
 def test_policy_runs_the_teleop_loop(tiny_checkpoint: Path) -> None:
@@ -101,6 +82,6 @@ def test_a_dtype_suffix_sets_the_inference_dtype(tiny_checkpoint: Path) -> None:
     assert split_policy_spec("policy:a@b/model") == ("a@b/model", None)  # not a dtype: a path
     assert controller_spec_error("policy:@int8") is not None
     assert controller_spec_error(f"policy:{tiny_checkpoint}@float32") is None
-    assert make_controller(f"policy:{tiny_checkpoint}").config.inference_dtype == "float32"
+    assert make_controller(f"policy:{tiny_checkpoint}@float32").config.inference_dtype == "float32"
     fast = make_controller(f"policy:{tiny_checkpoint}@int8")
     assert fast.config.inference_dtype == "int8"
