@@ -39,6 +39,7 @@ WHEEL_FILES = {
     f"{DIST}/processor_teleop_lstm.py",
     f"{DIST}/int8_kernel.py",
     f"{DIST}/int8_step.c",
+    f"{DIST}/video_probe.py",
 }
 
 
@@ -218,6 +219,7 @@ def test_wheel_trains_with_lerobot_train(
     proc = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
+    assert "Traceback" not in log, log[:4000]  # LeRobot's video probe says one line at most
     losses = [float(x) for x in re.findall(r"\bloss:([0-9.]+)", log)]
     assert len(losses) == 2 and all(0 <= x < 1e3 for x in losses), log[-2000:]
     ckpt = out / "checkpoints" / "000004" / "pretrained_model"

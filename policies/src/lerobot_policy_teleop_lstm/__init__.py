@@ -4,8 +4,14 @@ LeRobot (0.6.1) imports this package because its distribution name starts with
 ``lerobot_policy_``; importing the configuration module registers the policy type, and the factory
 then finds ``modeling_teleop_lstm.TeleopLSTMPolicy`` and
 ``processor_teleop_lstm.make_teleop_lstm_pre_post_processors`` by name.
+
+Importing it also turns LeRobot's video-decoder probe tracebacks (a machine without FFmpeg
+libraries; these datasets hold no video) into one log line: see :mod:`.video_probe`.
 """
 
+from . import video_probe
 from .configuration_teleop_lstm import TeleopLSTMConfig
+
+video_probe.quiet()
 
 __all__ = ["TeleopLSTMConfig"]
