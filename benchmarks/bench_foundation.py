@@ -136,8 +136,9 @@ def main() -> None:
         "10,000 target, before any Python runs; the rest of an environment step is the scripted "
         "operator (~0.3 ms for its 1–2 controller frames per tick), clutch, safety and the "
         "observation, each a few tens of µs of small-array numpy. In the control tick the mink "
-        "solve (QP build in Python plus DAQP) is about half of the median; DESIGN §5 quotes "
-        "0.10–0.14 ms for it on a faster machine, and a 3-element numpy add takes ~0.9 µs here.",
+        "solve (QP build in Python plus DAQP) is about half of the median; docs/design.md § "
+        "Control records 0.10–0.14 ms for it on a faster machine, and a 3-element numpy add "
+        "takes ~0.9 µs here.",
     ]
     write_section("foundation", "\n".join(lines))
 

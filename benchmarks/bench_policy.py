@@ -9,6 +9,9 @@
 2. BC training samples/s on CPU at the default size: forward + backward + AdamW on windows from
    a LeRobotDataset (synthetic, contract features) through the preprocessor, with and without the
    DataLoader's time.
+3. (``--loaded-only``: only this, section ``policy-default``) ``select_action`` and
+   ``PolicyController.act`` of a default-size checkpoint loaded as ``policy:PATH`` with no
+   option set (the rollout default: int8 on CPU), beside ``policy:PATH@float32``, same run.
 
     MENAGERIE_ROOT=../shared/menagerie HF_HUB_OFFLINE=1 uv run python benchmarks/bench_policy.py
 """
@@ -16,6 +19,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import tempfile
 import time
@@ -45,6 +49,17 @@ def _config(**kw):
 
     inputs, outputs = contract_policy_features()
     return TeleopLSTMConfig(device="cpu", input_features=inputs, output_features=outputs, **kw)
+
+
+def _synthetic():
+    """``tests/policies/synthetic.py``, the synthetic contract dataset (a test fixture, kept out
+    of the plugin's wheel), loaded by path: ``tests`` is no importable package here (another
+    distribution installs one of that name)."""
+    path = Path(__file__).resolve().parents[1] / "tests" / "policies" / "synthetic.py"
+    spec = importlib.util.spec_from_file_location("synthetic_dataset", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -152,6 +167,114 @@ def bench_controller(ckpt: Path, calls: int, warmup: int, inference_dtype: str) 
     return {"act_us": s * 1e6, "act_hz": 1.0 / s}
 
 
+def bench_loaded(ckpt: Path, calls: int, warmup: int) -> dict:
+    """select_action and act medians of ``policy:PATH`` (no option) and ``policy:PATH@float32``
+    loaded from the same checkpoint, interleaved in rounds so that load drifts hit both."""
+    from teleop_data.controllers import make_controller
+
+    ctrls = {"no option": make_controller(f"policy:{ckpt}")}
+    ctrls["@float32"] = make_controller(f"policy:{ckpt}@float32")
+    batch = _frames(1)[0]
+    rounds, per = 5, max(calls // 5, 1)
+    out: dict = {
+        k: {"dtype": c.config.inference_dtype, "sa": [], "act": []} for k, c in ctrls.items()
+    }
+    with torch.inference_mode():
+        for _ in range(rounds):
+            for k, c in ctrls.items():
+                c.policy.reset()
+                out[k]["sa"].append(
+                    _median_s(lambda c=c: c.policy.select_action(batch), per, warmup)
+                )
+                out[k]["act"].append(bench_controller_obj(c, per, warmup))
+    for r in out.values():
+        r["sa_us"] = float(np.median(r.pop("sa"))) * 1e6
+        r["act_us"] = float(np.median(r.pop("act"))) * 1e6
+    return out
+
+
+def bench_controller_obj(ctrl, calls: int, warmup: int) -> float:
+    """Median seconds of ``ctrl.act`` on a contract Observation."""
+    from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+
+    q0 = np.zeros(14)
+    ctrl.reset(q0)
+    obs = Observation(
+        vr=pack_vr(np.array([[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))),
+        state=pack_state(q0, np.zeros(14)),
+        task=pack_task("door", np.zeros(2), np.array([True, True])),
+        environment_state=np.zeros(16),
+    )
+    active = np.array([True, True])
+    return _median_s(lambda: ctrl.act(obs, active), calls, warmup)
+
+
+def loaded_main(args) -> None:
+    """``--loaded-only``: section ``policy-default`` (see the module docstring, item 3)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+
+    make_synthetic_dataset = _synthetic().make_synthetic_dataset
+
+    load = os.getloadavg()
+    cpu = pin_one_core()
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        repo_id = "local/bench_g1_teleop"
+        root = Path(tmp) / "ds"
+        make_synthetic_dataset(root, repo_id=repo_id, episodes=4, frames=100, seed=0)
+        meta = LeRobotDatasetMetadata(repo_id, root=root)
+        ckpt = Path(tmp) / "pretrained_model"
+        torch.manual_seed(0)
+        cfg = _config()  # as lerobot-train saves it: inference_dtype float32
+        TeleopLSTMPolicy(cfg).save_pretrained(ckpt)
+        for p in make_pre_post_processors(cfg, dataset_stats=meta.stats):
+            p.save_pretrained(ckpt)
+        res = bench_loaded(ckpt, args.calls, args.warmup)
+    print(res)
+    if args.no_write:
+        return
+    rows = [
+        [
+            f"`policy:PATH{'' if k == 'no option' else k}`",
+            r["dtype"],
+            f"{r['sa_us']:.0f}",
+            f"{1e6 / r['sa_us']:.0f}",
+            "met" if 1e6 / r["sa_us"] >= TARGET_HZ else "missed",
+            f"{r['act_us']:.0f} ({1e6 / r['act_us']:.0f})",
+        ]
+        for k, r in res.items()
+    ]
+    a, b = res["no option"], res["@float32"]
+    header = [
+        "spec",
+        "inference_dtype chosen",
+        "select_action µs",
+        "select_action Hz",
+        f"≥ {TARGET_HZ:,} Hz",
+        "PolicyController.act µs (Hz)",
+    ]
+    body = f"""## Policy: the rollout default, `policy:PATH` with no option (`--loaded-only`)
+
+Machine: {machine()}; PyTorch {torch.__version__}; load average before the run
+{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (shared machine). Pinned to CPU {cpu}, one torch
+thread. A default-size teleop_lstm checkpoint saved as `lerobot-train` saves it (config
+`inference_dtype: float32`), loaded through `make_controller("policy:PATH")` with no option and
+with `@float32`; `select_action` on a batch-1 normalised frame and the whole
+`PolicyController.act`, medians of {args.calls} calls after {args.warmup} warm-up calls per
+round, 5 rounds interleaved, the median of the round medians. Target: `select_action`
+≥ {TARGET_HZ:,} Hz with no option set.
+
+{_table(header, rows)}
+
+Reading: with no option the loaded policy runs the int8 path ({1e6 / a["sa_us"]:.0f} Hz,
+{b["sa_us"] / a["sa_us"]:.1f}× the float32 rate measured beside it); `@float32` keeps the fp32
+arithmetic that training and the exactness tests use.
+"""
+    write_section("policy-default", body)
+
+
 def bench_training(root: Path, repo_id: str, meta, batch_size: int, steps: int) -> dict:
     """BC samples/s at the default size: update only (prefetched batches) and end to end."""
     from lerobot.datasets.factory import resolve_delta_timestamps
@@ -206,13 +329,21 @@ def main() -> None:
     ap.add_argument("--train-steps", type=int, default=10)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument(
+        "--loaded-only",
+        action="store_true",
+        help="only the rollout default: a loaded policy:PATH with no option vs @float32",
+    )
     args = ap.parse_args()
+    if args.loaded_only:
+        loaded_main(args)
+        return
 
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 
-    from tests.policies.synthetic import make_synthetic_dataset
+    make_synthetic_dataset = _synthetic().make_synthetic_dataset
 
     all_cpus = os.sched_getaffinity(0)
     cpu = pin_one_core()

@@ -1,4 +1,4 @@
-"""Recorded sessions → a LeRobot v3 dataset (DESIGN §9).
+"""Recorded sessions → a LeRobot v3 dataset (docs/design.md § Conversion).
 
 :func:`convert_sessions` finds the episode files, keeps the saved ones (discarded ones never,
 failed and recovered ones only when asked), resamples each onto the dataset grid

@@ -1,5 +1,5 @@
-"""The LeRobot features of a converted dataset: the contract (DESIGN §7) as float32 vectors with
-per-dimension names, and the task strings.
+"""The LeRobot features of a converted dataset: the contract (docs/design.md § Contract) as
+float32 vectors with per-dimension names, and the task strings.
 
 The names match the synthetic dataset of the policy plugin, so a policy trained on either sees
 the same metadata. Quaternions are wxyz (``qw, qx, qy, qz``), poses in the torso frame, wrenches

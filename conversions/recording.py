@@ -8,9 +8,9 @@ Every problem is a :class:`~conversions.errors.RecordingError` that names the fi
 MCAP, truncated (no footer: a crash leftover that ``recover-session`` should rebuild), corrupt
 (CRC or decompression failure), a topic with an unexpected schema, or no control ticks.
 
-Arrays use the recording's own conventions (DESIGN §7): torso-frame poses as position (3) +
-quaternion wxyz (4), joint vectors in :data:`teleop_data.robot.ARM_JOINTS` order, arm pairs
-``[left, right]``; times in seconds of sim time unless the name ends in ``_ns``.
+Arrays use the recording's own conventions (docs/design.md § Contract): torso-frame poses as
+position (3) + quaternion wxyz (4), joint vectors in :data:`teleop_data.robot.ARM_JOINTS` order,
+arm pairs ``[left, right]``; times in seconds of sim time unless the name ends in ``_ns``.
 """
 
 from __future__ import annotations

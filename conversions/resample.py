@@ -1,4 +1,4 @@
-"""Resampling recorded streams onto a fixed dataset grid (DESIGN §9).
+"""Resampling recorded streams onto a fixed dataset grid (docs/design.md § Conversion).
 
 Times are int64 nanoseconds. The grid of a piece starts at its first tick and steps by
 ``1e9 / fps`` ns; the dataset fps divides the control rate, so every grid point is a control tick

@@ -1,5 +1,5 @@
 """Recording teleoperation sessions to MCAP: ``record-session``, ``recover-session``,
-``replay-session`` (DESIGN §8, docs/recording.md).
+``replay-session`` (docs/design.md § Recording, docs/recording.md).
 
 Kept import-light: the writer process starts with ``spawn`` and imports only what it needs.
 """

@@ -1,4 +1,4 @@
-"""Recovering unfinished episode files (``*.mcap.part``) after a crash (DESIGN §8).
+"""Recovering unfinished episode files (``*.mcap.part``) after a crash (docs/design.md § Recording).
 
 A ``.part`` is read linearly up to its first broken record (:func:`recorders.reading.read_linear`);
 the good records are rewritten in their order into a valid ``episode_NNNNNN.mcap``, followed by an

@@ -1,4 +1,4 @@
-"""The MCAP writer process: the only owner of ``mcap.writer.Writer`` (DESIGN §8).
+"""The MCAP writer process: the only owner of ``mcap.writer.Writer`` (docs/design.md § Recording).
 
 It takes items from the shared ring (:mod:`recorders.ring`), serialises them to protobuf (so the
 control loop never does), and writes one ``episode_NNNNNN.mcap.part`` per episode:

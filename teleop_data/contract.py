@@ -1,5 +1,5 @@
-"""The observation/action contract (docs/design.md, "The observation/action contract"): one
-definition for the recorder, the converter, the policy, the environment and the rollout.
+"""The observation/action contract (docs/design.md § Contract): one definition for the recorder,
+the converter, the policy, the environment and the rollout.
 
 The policy's half of it (feature keys, dimensions, task order, joint order) is defined in
 :mod:`teleop_lstm_constants`, which ships with the policy plugin so that the plugin stands alone,

@@ -11,8 +11,8 @@ Observations follow :mod:`teleop_data.contract` (float32). ``info`` carries the 
 ``active`` flags and the task's success. The default reward is the negative mean tracking error
 (m) of the engaged hands; fine-tuning defines its own reward terms on ``info``.
 
-Vectorise in one process with ``gymnasium.vector.SyncVectorEnv`` (DESIGN §11: on two cores,
-process-based vector envs cost more than they gain).
+Vectorise in one process with ``gymnasium.vector.SyncVectorEnv`` (docs/design.md § PPO: on
+two cores, process-based vector envs cost more than they gain).
 """
 
 from __future__ import annotations

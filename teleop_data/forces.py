@@ -1,4 +1,4 @@
-"""External force disturbances at the palm points (DESIGN §6).
+"""External force disturbances at the palm points (docs/design.md § Tasks).
 
 A force acts at each palm site through ``mj_applyFT`` into a zeroed ``qfrc_applied`` every
 physics substep, so the joint torques are exactly Jᵀ(q)·F at the current point

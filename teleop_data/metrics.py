@@ -3,7 +3,7 @@
 Everything here reads the *true* sim state (joint positions and velocities straight from
 ``MjData``, the torque the motors actually applied), never the noisy encoder readings a
 controller sees: differentiating ±0.01 rad of encoder noise at 50 Hz alone gives ~35 rad/s² of
-fake acceleration (DESIGN §11).
+fake acceleration (docs/design.md § PPO).
 
 Per episode (:func:`episode_metrics`), from an :class:`EpisodeTrace` of N control ticks:
 

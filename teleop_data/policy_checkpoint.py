@@ -2,7 +2,7 @@
 
 Each step fails with one :class:`PolicyLoadError` line that names the file and says what is
 wrong, so ``record-session`` and ``evaluate`` refuse a checkpoint before they record or run
-anything (docs/design.md, "Checking a checkpoint before the first episode"):
+anything (docs/design.md § Checkpoint checks):
 
 1. :func:`read_config`: ``config.json`` is JSON, names a registered policy type, and parses.
 2. :func:`check_features`: the policy reads only what a controller gives (``observation.vr``

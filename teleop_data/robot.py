@@ -277,8 +277,8 @@ def build_robot_spec(
                 spec.delete(g)
         for m in list(spec.meshes):
             spec.delete(m)
-    # A 250 Hz physics step: the PD runs at every step (DESIGN §5 asks for ≥ 250 Hz); 5 substeps
-    # per 50 Hz command keep the training model near 10k control steps/s on one core.
+    # A 250 Hz physics step: the PD runs at every step (≥ 250 Hz, docs/design.md § Control);
+    # 5 substeps per 50 Hz command keep the training model near 10k control steps/s on one core.
     spec.option.timestep = PHYSICS_DT
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     return spec

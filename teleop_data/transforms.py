@@ -1,6 +1,7 @@
 """Rigid-body helpers on plain numpy arrays.
 
-Conventions (DESIGN §7): positions in metres, quaternions scalar-first ``wxyz`` as in MuJoCo.
+Conventions (docs/design.md § Contract): positions in metres, quaternions scalar-first ``wxyz``
+as in MuJoCo.
 Conversions to other conventions (Rerun ``xyzw``, WebXR y-up) happen once, at the boundary, and
 the y-up → z-up one lives here.
 """

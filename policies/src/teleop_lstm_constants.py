@@ -7,7 +7,7 @@ privileged features, packing helpers). A top-level module of the plugin's wheel,
 submodule of ``lerobot_policy_teleop_lstm``: importing anything inside that package first runs
 its ``__init__``, which must register the policy with LeRobot (``lerobot`` and ``torch``, ~10 s
 to import), and the core reads these constants in processes that never touch torch. Pure
-Python, no imports: see docs/design.md, "The policy plugin stands alone".
+Python, no imports: see docs/design.md § Plugin.
 
 Units and frames: poses in the robot torso frame (x forward, y left, z up), metres, unit
 quaternions wxyz; joints in :data:`ARM_JOINTS` order, rad and rad/s; torques N·m.

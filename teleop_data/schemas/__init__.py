@@ -1,4 +1,5 @@
-"""Message schemas and the MCAP layout shared by the recorder and the converter (DESIGN §8).
+"""Message schemas and the MCAP layout shared by the recorder and the converter
+(docs/design.md § Recording).
 
 Everything a reader of a recording needs without importing ``recorders``: topic names, which
 schema each topic carries, the names of the metadata records and the model attachment, and the

@@ -1,6 +1,6 @@
 """Tests for the motor-level PD law of TeleopSim (integrator PD actuator + feed-forward motor).
 
-The law at every physics substep k of a control tick (DESIGN §5, teleop_data.sim):
+The law at every physics substep k of a control tick (docs/design.md § Control, teleop_data.sim):
 
     τ_k = clip(Kp (q*(t_k) − q) + Kd (q̇* − q̇) + τ_ff, ±τ_lim),
     q*(t_k) = prev + k·h·q̇*,   q̇* = (new − prev) / CONTROL_DT.
