@@ -262,15 +262,18 @@ Machine: {machine()}; PyTorch {torch.__version__}; load average before the run
 thread. A default-size teleop_lstm checkpoint saved as `lerobot-train` saves it (config
 `inference_dtype: float32`), loaded through `make_controller("policy:PATH")` with no option and
 with `@float32`; `select_action` on a batch-1 normalised frame and the whole
-`PolicyController.act`, medians of {args.calls} calls after {args.warmup} warm-up calls per
-round, 5 rounds interleaved, the median of the round medians. Target: `select_action`
-≥ {TARGET_HZ:,} Hz with no option set.
+`PolicyController.act`: in each of 5 interleaved rounds the median of {max(args.calls // 5, 1)}
+calls after {args.warmup} warm-up calls, then the median of the round medians. Target:
+`select_action` ≥ {TARGET_HZ:,} Hz with no option set.
 
 {_table(header, rows)}
 
 Reading: with no option the loaded policy runs the int8 path ({1e6 / a["sa_us"]:.0f} Hz,
 {b["sa_us"] / a["sa_us"]:.1f}× the float32 rate measured beside it); `@float32` keeps the fp32
-arithmetic that training and the exactness tests use.
+arithmetic that training and the exactness tests use. The fp32 path streams its 9.9 MB of weights
+from memory at every call and the int8 path's 3.4 MB mostly stay in cache, so other jobs on a
+shared machine slow fp32 far more than int8: compare this ratio with the one in the section
+above only at a similar load.
 """
     write_section("policy-default", body)
 
