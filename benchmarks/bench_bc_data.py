@@ -135,10 +135,10 @@ def bench_lerobot_train(root: Path, repo_id: str, batch: int, steps: int, fast: 
 
 
 def _synthetic(tmp: Path) -> tuple[Path, str]:
-    from lerobot_policy_teleop_lstm.synthetic import make_synthetic_dataset
+    from benchmarks.bench_policy import _synthetic as synthetic_module
 
     root = tmp / "synthetic"
-    make_synthetic_dataset(root, episodes=30, frames=300, seed=0)
+    synthetic_module().make_synthetic_dataset(root, episodes=30, frames=300, seed=0)
     return root, "local/synthetic_g1_teleop"
 
 

@@ -26,21 +26,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-
-ARM_JOINTS: tuple[str, ...] = tuple(
-    f"{side}_{name}_joint"
-    for side in ("left", "right")
-    for name in (
-        "shoulder_pitch",
-        "shoulder_roll",
-        "shoulder_yaw",
-        "elbow",
-        "wrist_roll",
-        "wrist_pitch",
-        "wrist_yaw",
-    )
-)
-"""The 14 actuated joints in the order of ``observation.state`` and ``action``."""
+from teleop_lstm_constants import ARM_JOINTS  # the 14 actuated joints, state/action order
 
 SIDES: tuple[str, str] = ("left", "right")
 PALM_SITES: tuple[str, str] = ("left_palm", "right_palm")
@@ -291,8 +277,8 @@ def build_robot_spec(
                 spec.delete(g)
         for m in list(spec.meshes):
             spec.delete(m)
-    # A 250 Hz physics step: the PD runs at every step (DESIGN §5 asks for ≥ 250 Hz); 5 substeps
-    # per 50 Hz command keep the training model near 10k control steps/s on one core.
+    # A 250 Hz physics step: the PD runs at every step (≥ 250 Hz, docs/design.md § Control);
+    # 5 substeps per 50 Hz command keep the training model near 10k control steps/s on one core.
     spec.option.timestep = PHYSICS_DT
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     return spec

@@ -286,7 +286,7 @@ def _evaluate(config, args: argparse.Namespace, folder: bool) -> tuple[dict, flo
                 result = evaluate(config, verbose=True, **kwargs)
         else:
             result = evaluate(config, **kwargs)
-    except (RobotModelError, NotImplementedError, FileNotFoundError) as e:  # FNF: policy:PATH
+    except (RobotModelError, NotImplementedError, OSError) as e:  # OSError: policy:PATH
         raise SystemExit(_fail(str(e), 1)) from None
     except KeyboardInterrupt:
         raise SystemExit(_fail("interrupted", 130)) from None

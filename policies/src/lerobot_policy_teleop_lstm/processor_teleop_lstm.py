@@ -36,14 +36,12 @@ from lerobot.processor import (
     UnnormalizerProcessorStep,
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
-
-from teleop_data.contract import ACTION, OBS_STATE
+from teleop_lstm_constants import ACTION, N_JOINTS, OBS_STATE
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
 from .windows import TeleopWindowStep
 
 NORMALISED_KEYS: tuple[str, ...] = (OBS_STATE, ACTION)
-N_JOINTS = 14
 
 
 def scale_floor(key: str, dim: int, config: TeleopLSTMConfig) -> np.ndarray:

@@ -30,8 +30,7 @@ import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
-
-from teleop_data.contract import ACTION, OBS_STATE, OBS_TASK, OBS_VR
+from teleop_lstm_constants import ACTION, OBS_STATE, OBS_TASK, OBS_VR
 
 WINDOW_OBS_KEYS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
 """The observation keys the policy reads, windowed by :class:`TeleopWindowStep`."""
