@@ -117,3 +117,49 @@ def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_m
         losses.append(loss.item())
     first, last = sum(losses[:6]) / 6, sum(losses[-6:]) / 6
     assert last < 0.4 * first, (first, last)
+
+
+@pytest.mark.slow
+def test_accelerate_launch_trains_on_two_cpu_processes(
+    synthetic_root: Path, tmp_path: Path
+) -> None:
+    """LeRobot's own multi-process path: ``accelerate launch --cpu --num_processes 2
+    lerobot-train`` with the plugin (each process binds its fast-window store) trains and saves."""
+    out = tmp_path / "ddp"
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "HF_LEROBOT_HOME": str(tmp_path / "lerobot_home"),
+        "WANDB_MODE": "disabled",
+        "OMP_NUM_THREADS": "1",
+    }
+    cmd = [
+        str(LEROBOT_TRAIN.with_name("accelerate")),
+        "launch",
+        "--cpu",
+        "--num_processes=2",
+        "--num_machines=1",
+        "--mixed_precision=no",
+        "--dynamo_backend=no",
+        str(LEROBOT_TRAIN),
+        "--policy.type=teleop_lstm",
+        f"--dataset.repo_id={REPO_ID}",
+        f"--dataset.root={synthetic_root}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        "--steps=6",
+        "--batch_size=2",
+        "--save_freq=6",
+        "--log_freq=3",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        *tiny_cli_flags(),
+    ]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-4000:]
+    assert "Effective batch size: 2 x 2 = 4" in log, log[-3000:]
+    losses = [float(x) for x in re.findall(r"\bloss:([0-9.]+)", log)]
+    assert losses and all(x == x and x < 1e3 for x in losses), log[-2000:]
+    assert (out / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").is_file()
