@@ -44,6 +44,17 @@ MAX_POSITION_M = 100.0
 QUAT_NORM_TOL = 1e-2
 """A quaternion whose norm is further from 1 is rejected (float32 poses are well inside)."""
 MAX_SEQ = 2**53
+MAX_PAGE_CLOCK_MS = 1e11
+"""A page clock (``performance.now()``, ms since the page loaded) beyond ~3 years is not one:
+a connection's first frame with a later ``t`` is dropped (``time_range``)."""
+MAX_TIME_LEAD_MS = 2000.0
+"""How far a frame's ``t`` may run ahead of the server's receipt clock, ms: mapped through the
+ping clock offset when one is known, else relative to the connection's first frame. Transit
+only makes a frame late, never early, so this covers clock jitter and drift, not the network."""
+MAX_SEQ_GAP = 1000
+MAX_FRAME_HZ = 1000.0
+"""``seq`` may run ahead of the connection's first frame by at most MAX_SEQ_GAP plus
+MAX_FRAME_HZ frames a second of receipt time (dropped frames leave gaps; 2^53 − 1 does not)."""
 
 DROP_REASONS: tuple[str, ...] = (
     "oversized",  # over max_message_bytes
@@ -55,6 +66,8 @@ DROP_REASONS: tuple[str, ...] = (
     "bad_quaternion",
     "unknown_type",
     "out_of_order",  # seq or frame time not increasing within a connection
+    "time_range",  # frame time ahead of the receipt clock (or an absurd first one)
+    "seq_range",  # seq ahead of what the connection can have sent
     "buffer_full",  # the jitter buffer overflowed (oldest frame dropped)
 )
 """Why a message was dropped; each is counted."""

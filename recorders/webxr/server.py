@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import hmac
 import itertools
 import logging
@@ -35,7 +36,12 @@ from urllib.parse import urlsplit
 
 from recorders.webxr.certs import CertificateInfo, lan_addresses, server_context
 from recorders.webxr.config import LOOPBACK_NAMES, WebXRConfig, is_loopback
+from recorders.webxr.guard import ConnectionGuard, listen
 from recorders.webxr.protocol import (
+    MAX_FRAME_HZ,
+    MAX_PAGE_CLOCK_MS,
+    MAX_SEQ_GAP,
+    MAX_TIME_LEAD_MS,
     FrameMessage,
     HelloMessage,
     Malformed,
@@ -66,6 +72,8 @@ HARD_MAX_BYTES = 65536
 """websockets itself closes a connection (1009) on a message larger than this; anything between
 the configured limit and this is dropped and counted instead."""
 PING_SAMPLES = 16
+HANDSHAKE_TIMEOUT_S = 5.0
+"""TLS handshake, and then the HTTP request, must each complete within this (s)."""
 
 
 def server_ms() -> float:
@@ -85,6 +93,7 @@ class ClientState:
     agent: str = ""
     last_seq: int = -1
     last_t_ms: float = -1.0
+    first: tuple[int, float, float] | None = None  # the first accepted frame: seq, t ms, receipt s
     bucket: float = 0.0
     bucket_t: float = field(default_factory=time.monotonic)
     frames: int = 0
@@ -104,6 +113,33 @@ class ClientState:
     def rtt_ms(self) -> float | None:
         """The latest ping round trip, ms."""
         return self.samples[-1][0] if self.samples else None
+
+    def admit(self, msg: FrameMessage, receipt: float) -> str | None:
+        """Check a frame's ``seq`` and ``t`` (untrusted) against this connection's earlier
+        frames and the receipt clock (s); the drop reason, or None (then it is recorded as the
+        latest). ``t`` may not lead the receipt clock by more than MAX_TIME_LEAD_MS (through
+        the ping clock offset, else relative to the first frame), ``seq`` may not outrun what
+        the connection can have sent (see :mod:`recorders.webxr.protocol`)."""
+        seq, t = msg.seq, msg.t_ms
+        if seq <= self.last_seq or t <= self.last_t_ms:
+            return "out_of_order"
+        first = self.first
+        off = self.clock_offset_ms()
+        if off is not None and t > receipt * 1000.0 - off + MAX_TIME_LEAD_MS:
+            return "time_range"
+        if first is None:
+            if t > MAX_PAGE_CLOCK_MS:
+                return "time_range"
+            self.first = (seq, t, receipt)
+        else:
+            seq0, t0, r0 = first
+            elapsed_ms = (receipt - r0) * 1000.0
+            if t - t0 > elapsed_ms + MAX_TIME_LEAD_MS:
+                return "time_range"
+            if seq - seq0 > MAX_SEQ_GAP + MAX_FRAME_HZ * elapsed_ms / 1000.0:
+                return "seq_range"
+        self.last_seq, self.last_t_ms = seq, t
+        return None
 
 
 FrameCallback = Callable[[ClientState, FrameMessage, float, float | None], None]
@@ -150,6 +186,8 @@ class WebXRServer:
         self._error: BaseException | None = None
         self.port: int | None = None
         self._conns: set = set()
+        self.guard = ConnectionGuard(count=self._count)
+        self._fd_errors = 0
         self._rejects: dict[int, str | None] = {}  # id(connection) → why its upgrade is refused
         self._allowed_hosts = self._host_names()
         self._files = {k: (STATIC_DIR / v) for k, v in STATIC_FILES.items()}
@@ -209,12 +247,14 @@ class WebXRServer:
         from websockets.asyncio.server import serve
 
         self._loop = asyncio.get_running_loop()
+        self._loop.set_exception_handler(self._loop_error)
         self._stop = asyncio.Event()
+        listener = listen(self.config.host, self.config.port, self.guard)
         async with serve(
             self._handler,
-            self.config.host,
-            self.config.port,
+            sock=listener,
             ssl=ctx,
+            ssl_handshake_timeout=HANDSHAKE_TIMEOUT_S,
             process_request=self._process_request,
             max_size=max(HARD_MAX_BYTES, 4 * self.config.max_message_bytes),
             max_queue=64,
@@ -222,7 +262,7 @@ class WebXRServer:
             ping_interval=5.0,
             ping_timeout=10.0,
             close_timeout=2.0,
-            open_timeout=10.0,
+            open_timeout=HANDSHAKE_TIMEOUT_S,
             server_header="g1-teleop-webxr",
             logger=_log.getChild("ws"),
         ) as server:
@@ -232,6 +272,17 @@ class WebXRServer:
             for c in list(self._conns):
                 with contextlib.suppress(Exception):
                     await c.close(CLOSE_SHUTDOWN, "session finished")
+
+    def _loop_error(self, loop: asyncio.AbstractEventLoop, context: dict) -> None:
+        """The event loop's error hook: out of descriptors in accept() becomes one counted
+        warning per burst (asyncio pauses accepting for a second by itself), not a traceback
+        per connection; anything else goes to asyncio's default handler."""
+        exc = context.get("exception")
+        if isinstance(exc, OSError) and exc.errno in (errno.EMFILE, errno.ENFILE):
+            self._count("refused.fds")
+            self.guard.refused_elsewhere(f"accept(): {exc.strerror}")
+            return
+        loop.default_exception_handler(context)
 
     # ------------------------------------------------------------------ URLs
     def _host_names(self) -> set[str]:
@@ -292,6 +343,11 @@ class WebXRServer:
         from websockets.http11 import Response
 
         headers = request.headers
+        for name in ("Host", "Upgrade", "Origin"):
+            if len(headers.get_all(name)) > 1:  # ambiguous: which one would a proxy use?
+                self._count("rejected_host" if name == "Host" else "rejected_headers")
+                body = f"400 more than one {name} header\n".encode()
+                return self._response(Response, Headers, 400, "Bad Request", body, ".txt")
         upgrade = "websocket" in headers.get("Upgrade", "").lower()
         reject = None
         if not self._host_ok(headers.get("Host")):
@@ -357,6 +413,9 @@ class WebXRServer:
                 with contextlib.suppress(Exception):
                     await ws.close(CLOSE_POLICY, reason[:120])
                 return
+            sock = ws.transport.get_extra_info("socket")
+            if sock is not None:
+                self.guard.authenticated(sock.fileno())
             client = ClientState(next(self._ids), str(ws.remote_address), origin or "")
             client.bucket = float(self.config.rate_burst)
             client.outbox = asyncio.Queue(maxsize=256)
@@ -440,10 +499,10 @@ class WebXRServer:
             _log.exception("unexpected error parsing a WebXR message")
             return
         if isinstance(msg, FrameMessage):
-            if msg.seq <= client.last_seq or msg.t_ms <= client.last_t_ms:
-                self._count("dropped.out_of_order")
+            why = client.admit(msg, receipt)
+            if why is not None:
+                self._count(f"dropped.{why}")
                 return
-            client.last_seq, client.last_t_ms = msg.seq, msg.t_ms
             client.frames += 1
             self._count("frames")
             off = client.clock_offset_ms()

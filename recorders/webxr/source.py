@@ -135,6 +135,7 @@ class WebXRInput:
         self._client_seen: tuple[int, str] | None = None  # (id, mode) last logged
         self.frames_delivered = 0
         self.lost_frames = 0
+        self.timeline_dropped = 0  # frames the session timeline refused (see _on_frame)
 
     # ------------------------------------------------------------------ lifetime
     def start(self) -> list[str]:
@@ -222,13 +223,17 @@ class WebXRInput:
                         _untracked(), _untracked(), self._last_t_out, self._last_seq_out
                     )
                 self._conn = client.id
-                self._seq_shift = max(0, self._last_seq_out + 1 - msg.seq)
+                # The connection's first frame follows the last one out (its seq may start
+                # anywhere below 2^53: the recorded seq stays small and exact as a float64).
+                self._seq_shift = self._last_seq_out + 1 - msg.seq
                 self._t_shift = max(0.0, self._last_t_out + 1e-6 - t_s)
                 self.buffer.new_clock()
             seq = msg.seq + self._seq_shift
             dev_t = t_s + self._t_shift
             if seq <= self._last_seq_out or dev_t <= self._last_t_out:
-                return  # cannot happen for one connection (the server checks); be safe
+                # Cannot happen for one connection (the server checks); counted if it does.
+                self.timeline_dropped += 1
+                return
             self._last_seq_out, self._last_t_out = seq, dev_t
             self._last_receipt = receipt
             self._disconnected_since_frame = False
@@ -468,6 +473,8 @@ class WebXRInput:
         if self.buffer.overflowed:
             c["dropped.buffer_full"] = self.buffer.overflowed
         c["lost_frames"] = self.lost_frames
+        if self.timeline_dropped:
+            c["dropped.out_of_order"] = c.get("dropped.out_of_order", 0) + self.timeline_dropped
         return c
 
     def dropped(self) -> int:

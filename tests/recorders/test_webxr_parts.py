@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import http.client
 import json
+import logging
 import math
+import socket
 import ssl
 import time
 
@@ -321,6 +323,32 @@ def test_a_foreign_host_header_is_refused(served) -> None:
     r, _ = _get(served, "/", host=f"attacker.example:{served.server.port}")
     assert r.status == 403
     assert served.counts()["rejected_host"] == 1
+
+
+def _raw_request(src: WebXRInput, head: str) -> bytes:
+    """Send ``head`` (request line and headers, CRLF-separated) over TLS; the raw answer."""
+    ctx = ssl.create_default_context(cafile=str(src.certificate.cert))
+    with socket.create_connection(("localhost", src.server.port), timeout=5) as raw:
+        with ctx.wrap_socket(raw, server_hostname="localhost") as s:
+            s.sendall(head.encode() + b"\r\n\r\n")
+            out = b""
+            while chunk := s.recv(65536):
+                out += chunk
+    return out
+
+
+def test_two_host_headers_are_a_bad_request_without_a_traceback(served, caplog) -> None:
+    """Issue #14, 8: duplicate Host headers made websockets raise (HTTP 500, a traceback)."""
+    port = served.server.port
+    with caplog.at_level(logging.DEBUG):
+        answer = _raw_request(
+            served, f"GET / HTTP/1.1\r\nHost: localhost:{port}\r\nHost: evil.example"
+        )
+    assert answer.startswith(b"HTTP/1.1 400 "), answer[:80]
+    assert b"Host" in answer
+    assert not [r for r in caplog.records if r.exc_info], [r.getMessage() for r in caplog.records]
+    assert served.counts()["rejected_host"] == 1
+    assert _get(served, "/")[0].status == 200  # the server goes on
 
 
 def test_the_token_url_redirects_to_its_folder(tmp_path) -> None:

@@ -384,3 +384,53 @@ def test_an_unreachable_target_warns(session) -> None:
             assert time.monotonic() < deadline, (c.haptics, session.source.haptics_sent)
             time.sleep(0.01)
     assert {r for h, r in session.source.haptics_sent if h == "right"} & warned
+
+
+# ----------------------------------------------------------------------------- issue #14, 1
+def _send_at(session: Session, c: PageClient, t_ms: float, seq: int | None = None) -> None:
+    """One valid-looking frame at page time ``t_ms`` (and ``seq``: default the next one)."""
+    r = hand(list(HOME_R + session._offset), grip=1.0)
+    c.send_raw(frame(c.seq if seq is None else seq, t_ms, hand(list(HOME_L)), r))
+    if seq is None:
+        c.seq += 1
+
+
+def _wait_count(session: Session, key: str, n: int) -> None:
+    deadline = time.monotonic() + 5
+    while session.source.counts().get(key, 0) < n:
+        assert time.monotonic() < deadline, session.source.counts()
+        time.sleep(0.005)
+
+
+@pytest.mark.parametrize("t_ms", [1e12, 2e13])
+def test_a_frame_from_the_far_future_is_dropped_and_input_goes_on(session, t_ms) -> None:
+    """A frame time years ahead of the receipt clock used to become the connection's and the
+    loop's clock: every later frame was out of order, the arms stayed held, A was ignored."""
+    with session.client() as c:
+        session.engaged_and_moving(c)
+        _send_at(session, c, t_ms)
+        _wait_count(session, "dropped.time_range", 1)
+        recs = session.drive(c, 10, move=(0.0, 0.0, -0.02))
+        assert recs[-1].engaged[1] and not recs[-1].held.any(), recs[-1].reasons
+        assert max(f.device_time for r in session.records for f in r.frames) < 1e6
+        assert session.source.counts()["dropped.time_range"] == 1
+        assert session.source.counts().get("dropped.out_of_order", 0) == 0
+
+
+def test_a_huge_sequence_number_is_dropped_and_input_goes_on(session) -> None:
+    with session.client() as c:
+        session.engaged_and_moving(c)
+        _send_at(session, c, session.next_t(), seq=2**53 - 1)
+        _wait_count(session, "dropped.seq_range", 1)
+        recs = session.drive(c, 10)
+        assert recs[-1].engaged[1] and not recs[-1].held.any(), recs[-1].reasons
+        assert max(f.seq for r in session.records for f in r.frames) < 1000
+        assert session.source.counts().get("dropped.out_of_order", 0) == 0
+
+
+def test_a_first_frame_from_the_far_future_is_dropped(session) -> None:
+    with session.client() as c:
+        _send_at(session, c, 1e12)
+        _wait_count(session, "dropped.time_range", 1)
+        session.engaged_and_moving(c)  # the page's real clock is accepted
+        assert session.source.counts()["dropped.time_range"] == 1
