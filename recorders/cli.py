@@ -34,7 +34,8 @@ examples:
   record-session --input webxr --task pick_place --episodes 5   # a Quest 3: docs/webxr.md
 
 Ctrl-C (SIGINT) or SIGTERM ends the current episode cleanly (outcome "interrupted") and stops;
-a second Ctrl-C stops at once and the unfinished file is recovered at the next start.
+a second Ctrl-C (more than 1 s after the first) stops at once and the unfinished file is
+recovered at the next start.
 Offline, set MENAGERIE_ROOT to a folder holding unitree_g1/ (CI: ../shared/menagerie).
 Exit status: 0 done, 1 runtime failure (robot model, writer, disk), 2 bad arguments or output
 folder, 130 interrupted by SIGINT, 143 by SIGTERM.

@@ -6,7 +6,8 @@ recorder's queue; episode controls (A save, B discard, X/Y marks) come from the 
 the loop; at the end the file is finished, renamed and entered in ``manifest.json``.
 
 SIGINT/SIGTERM end the current episode cleanly (outcome ``interrupted``) and stop the session; a
-second Ctrl-C aborts at once (the ``.part`` is recovered at the next start).
+second Ctrl-C aborts at once (the ``.part`` is recovered at the next start), except that the same
+signal again within ``SIGNAL_REPEAT_S`` is taken as the same request.
 """
 
 from __future__ import annotations
@@ -49,6 +50,9 @@ if TYPE_CHECKING:  # imported lazily at run time: the loop loads MuJoCo
     from teleop_data.sim import TeleopSim
 
 SAFETY_LOGGER = "teleop_data.safety"
+SIGNAL_REPEAT_S = 1.0
+"""A second identical SIGINT/SIGTERM within this many seconds of the first is the same stop
+request (a process group's signal plus its copy forwarded by ``uv run``), not an abort."""
 
 
 class SessionError(RuntimeError):
@@ -300,9 +304,16 @@ class RecordSession:
         if threading.current_thread() is not threading.main_thread():
             return
 
+        first: list[tuple[int, float]] = []  # (signal, monotonic s) of the first stop request
+
         def handler(signum, frame) -> None:
+            now = time.monotonic()
             if self._stop is None:
                 self._stop = signal.Signals(signum).name
+                first.append((signum, now))
+            elif first and first[0][0] == signum and now - first[0][1] < SIGNAL_REPEAT_S:
+                # The same request again (uv run forwards SIGTERM to a group that got it too)
+                return
             else:  # asked twice: stop now; the .part is recovered at the next start
                 raise KeyboardInterrupt
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import time
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from rec_helpers import cli, cli_env
+from rec_helpers import REPO, cli, cli_env
 
 from recorders.manifest import Manifest
 from recorders.reading import iter_messages, read_metadata
@@ -170,6 +171,55 @@ def test_sigint_finishes_the_file_cleanly(tmp_path: Path) -> None:
     ]
     assert events[-2:] == ["INTERRUPTED", "END"]
     assert read_metadata(final)[schemas.METADATA_SUMMARY]["stopped_by"] == "SIGINT"
+
+
+def _assert_interrupted_cleanly(p: subprocess.Popen, out: Path, stderr: bytes) -> None:
+    assert p.returncode == 143, stderr.decode()[-2000:]
+    assert not list(out.glob("*.part")) and not list(out.glob(".manifest.json.*"))
+    (entry,) = Manifest.load(out).episodes
+    assert entry.outcome == "interrupted" and not entry.recovered
+    assert read_metadata(out / entry.file)[schemas.METADATA_SUMMARY]["stopped_by"] == "SIGTERM"
+
+
+def test_the_same_signal_twice_at_once_is_one_request(tmp_path: Path) -> None:
+    """Issue #14, 4: a group-wide SIGTERM and its forwarded copy arrive together; the second
+    used to abort the episode (exit 130, a .part left) instead of a clean 143."""
+    out = tmp_path / "rec"
+    p = _start(out, "--episodes", "3")
+    try:
+        _run_until(p, 2.0)
+        os.kill(p.pid, signal.SIGTERM)
+        time.sleep(0.05)  # handled one after the other, not merged by the kernel
+        os.kill(p.pid, signal.SIGTERM)
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    _assert_interrupted_cleanly(p, out, stderr)
+
+
+@pytest.mark.skipif(shutil.which("uv") is None, reason="needs uv on PATH")
+def test_sigterm_to_a_uv_run_process_group_exits_143(tmp_path: Path) -> None:
+    """The probe's repro: uv forwards SIGTERM to its child, which also gets the group's."""
+    out = tmp_path / "rec"
+    cmd = ["uv", "run", "--no-sync", "record-session", "--out", str(out), "--episodes", "3"]
+    p = subprocess.Popen(
+        [*cmd, "--status-interval", "0"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=cli_env(),
+        start_new_session=True,
+    )
+    try:
+        _run_until(p, 2.0)
+        os.killpg(p.pid, signal.SIGTERM)
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    _assert_interrupted_cleanly(p, out, stderr)
 
 
 def _record(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
