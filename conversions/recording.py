@@ -424,6 +424,15 @@ def _controller(msgs: list) -> ControllerArrays:
     )
 
 
+def _tf_time_ns(m) -> int:
+    """Sim time of a /tf message, ns, from its transforms' own stamp (publish_time was sim
+    time before log and publish time changed to the simulation and wall clocks)."""
+    if not m.transforms:
+        return 0
+    ts = m.transforms[0].timestamp
+    return ts.seconds * 1_000_000_000 + ts.nanos
+
+
 def _tf(msgs: list, path: Path) -> TfArrays | None:
     if not msgs:
         return None
@@ -551,7 +560,7 @@ def read_episode(
             m = MESSAGE_CLASSES[expected]()
             m.ParseFromString(msg.data)
             if msg.topic == TOPIC_TF:
-                by_topic[TOPIC_TF].append((msg.publish_time, m))
+                by_topic[TOPIC_TF].append((_tf_time_ns(m), m))
             elif msg.topic in (TOPIC_TICK, TOPIC_WRENCH):
                 by_topic[msg.topic].append((m, msg.data))
             else:

@@ -145,6 +145,8 @@ class Recorder:
         # A pipe, not a Queue: a Queue's named semaphores would outlive a kill -9.
         self._results, self._results_w = self._ctx.Pipe(duplex=False)
         self.anchor_ns = time.time_ns() - time.monotonic_ns()
+        self.session_start_ns = self.anchor_ns + time.monotonic_ns()
+        self._log_end_ns: int | None = None  # last log_time of the previous episode
         self.options = WriterOptions(
             anchor_ns=self.anchor_ns,
             flush_interval_s=c.flush_interval_s,
@@ -176,8 +178,18 @@ class Recorder:
             self._started = True
 
     def now_ns(self) -> int:
-        """log_time: the monotonic clock anchored to the epoch at the session's start."""
+        """The wall clock (publish_time): the monotonic clock anchored to the epoch at the
+        session's start, ns."""
         return self.anchor_ns + time.monotonic_ns()
+
+    def log_base_ns(self, t: float) -> int:
+        """log_time = this + sim ns for an episode beginning at sim time ``t`` s: the session's
+        simulation clock, which starts at the session's start (epoch ns) and lays the episodes
+        end to end, 1 ms apart (docs/recording.md)."""
+        start = self.session_start_ns
+        if self._log_end_ns is not None:
+            start = max(start, self._log_end_ns + 1_000_000)
+        return start - int(round(t * 1e9))
 
     @property
     def writer_alive(self) -> bool:
@@ -273,6 +285,8 @@ class Recorder:
         self._drops_at_begin = self.ring.dropped
         begin = {
             "path": os.fspath(path),
+            "t": float(t),
+            "log_base_ns": self.log_base_ns(t),
             "spec": {
                 "episode": int(episode),
                 "controller": controller,
@@ -383,6 +397,8 @@ class Recorder:
             if not r.get("ok"):
                 raise RecorderError(r.get("error", "the recording writer failed"))
             self.last_result = r
+            if "last_log_time" in r:
+                self._log_end_ns = int(r["last_log_time"])
             return r
 
     # ------------------------------------------------------------------ health

@@ -239,9 +239,12 @@ def session_metadata() -> dict[str, str]:
                 "y left, z up); vr_origin = device reference space turned z-up",
                 "joint_order": "teleop_data.robot.ARM_JOINTS (left arm, then right arm)",
                 "arm_order": "[left, right]",
-                "log_time": "epoch ns from a monotonic clock anchored at session start",
-                "publish_time": "source time: sim time for ticks, device time for controller "
-                "frames",
+                "log_time": "the session's simulation clock: epoch ns of the session's "
+                "start + sim time, episodes end to end (plays at simulated speed)",
+                "publish_time": "wall clock when enqueued: epoch ns from a monotonic clock "
+                "anchored at session start",
+                "time_fields": "sim time and device time are in the messages (sim_time, "
+                "device_time, timestamps)",
             }
         ),
         "topics": _json(TOPIC_SCHEMAS),

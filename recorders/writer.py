@@ -12,6 +12,12 @@ control loop never does), and writes one ``episode_NNNNNN.mcap.part`` per episod
 - if the session process dies (the writer is re-parented), it writes what it already received,
   flushes, fsyncs and exits, leaving the ``.part`` for recovery.
 
+Times (docs/recording.md): a message's ``log_time`` is the session's simulation clock,
+``log_base_ns + sim time`` (the session's start on the epoch plus the message's sim time, episodes
+laid end to end), so viewers play an episode at simulated speed whatever the real-time factor;
+its ``publish_time`` is the wall clock when the session enqueued it (epoch ns from the monotonic
+clock anchored at the session's start). Both are checked into MCAP's unsigned 64-bit range.
+
 This module must not import MuJoCo: the process starts with ``spawn`` and should start fast.
 """
 
@@ -79,6 +85,7 @@ from teleop_data.schemas import (
 )
 
 LIBRARY = "g1-teleop recorders"
+U64 = 1 << 64
 
 
 @dataclass(frozen=True)
@@ -112,7 +119,7 @@ class WriterOptions:
 class EpisodeFile:
     """One episode's ``.part`` file and its MCAP writer."""
 
-    def __init__(self, begin: dict, options: WriterOptions, log_time: int) -> None:
+    def __init__(self, begin: dict, options: WriterOptions, wall_ns: int) -> None:
         self.part = Path(begin["path"])
         if not self.part.name.endswith(".mcap.part"):
             raise ValueError(f"episode files are written as *.mcap.part, got {self.part}")
@@ -127,8 +134,13 @@ class EpisodeFile:
         self.writer.start(profile="", library=LIBRARY)
         self.messages = 0
         self.flushes = 0
-        self.last_log_time = log_time
-        self.last_sim_time = 0.0
+        t0 = float(begin.get("t", 0.0))
+        self.log_base = int(begin.get("log_base_ns", wall_ns))  # log_time = base + sim ns
+        self.last_sim_time = t0
+        self.last_log_time = self.log_ns(t0)
+        self.last_wall_ns = wall_ns
+        self.clamped = 0  # times that fell outside MCAP's uint64 range (never expected)
+        log_time = self.last_log_time
         self._seq: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         schema_ids: dict[str, int] = {}
@@ -146,19 +158,27 @@ class EpisodeFile:
         self.writer.add_metadata(METADATA_EPISODE, begin["episode"])
         if begin.get("model_mjb"):
             self.writer.add_attachment(
-                create_time=log_time,
+                create_time=wall_ns,
                 log_time=log_time,
                 name=ATTACHMENT_MODEL,
                 media_type=MEDIA_TYPE_MJB,
                 data=begin["model_mjb"],
             )
-        self.write(TOPIC_SCENE, log_time, 0, scene_update(begin.get("geoms", ())))
+        self.write(TOPIC_SCENE, log_time, wall_ns, scene_update(begin.get("geoms", ())))
         self._last_flush_wall = time.monotonic()
         self._last_flush_sim = 0.0
         self.flush(sync=True)
 
     # ------------------------------------------------------------------ writing
+    def log_ns(self, sim_t: float) -> int:
+        """log_time of sim time ``sim_t`` s: the session's simulation clock, epoch ns."""
+        return self.log_base + ns(sim_t)
+
     def write(self, topic: str, log_time: int, publish_time: int, msg) -> None:
+        if not (0 <= log_time < U64 and 0 <= publish_time < U64):
+            log_time = min(max(log_time, 0), U64 - 1)
+            publish_time = min(max(publish_time, 0), U64 - 1)
+            self.clamped += 1
         seq = self._seq.get(topic, 0) + 1
         self._seq[topic] = seq
         self.writer.add_message(
@@ -169,34 +189,42 @@ class EpisodeFile:
             sequence=seq,
         )
         self.messages += 1
-        self.last_log_time = log_time
+        self.last_log_time = max(self.last_log_time, log_time)
 
-    def tick(self, payload: bytes, log_time: int) -> float:
-        """Write one packed tick; returns its sim time (s)."""
+    def tick(self, payload: bytes, wall_ns: int) -> float:
+        """Write one packed tick enqueued at ``wall_ns``; returns its sim time (s). Every
+        message of the tick (its controller frames too) is logged at the tick's sim time."""
         packed = unpack(self.encoder.layout, payload)
-        for topic, pub, msg in self.encoder.encode(packed):
-            self.write(topic, log_time, pub, msg)
-        self.last_sim_time = float(packed.t)
-        return self.last_sim_time
+        t = float(packed.t)
+        log_time = self.log_ns(t)
+        self.last_wall_ns = wall_ns
+        for topic, _source_time, msg in self.encoder.encode(packed):
+            self.write(topic, log_time, wall_ns, msg)
+        self.last_sim_time = t
+        return t
 
-    def state(self, payload: bytes, log_time: int) -> None:
+    def state(self, payload: bytes, wall_ns: int) -> None:
         msg = mujoco_state(np.frombuffer(payload, np.float64))
-        self.write(TOPIC_MUJOCO_STATE, log_time, ns(msg.sim_time), msg)
+        self.last_wall_ns = wall_ns
+        self.write(TOPIC_MUJOCO_STATE, self.log_ns(msg.sim_time), wall_ns, msg)
 
-    def event(self, ev: dict, log_time: int) -> None:
+    def event(self, ev: dict, wall_ns: int) -> None:
         msg = episode_event(
             ev["kind"], ev["t"], ev["tick"], self.episode, ev.get("detail", ""), ev["source"]
         )
-        self.write(TOPIC_EPISODE, log_time, ns(ev["t"]), msg)
+        self.last_wall_ns = wall_ns
+        self.write(TOPIC_EPISODE, self.log_ns(ev["t"]), wall_ns, msg)
         self.flush(sync=True)
 
-    def log(self, item: dict, log_time: int) -> None:
+    def log(self, item: dict, wall_ns: int) -> None:
         msg = log_line(item["level"], item["text"], item["t"])
-        self.write(TOPIC_LOG, log_time, ns(item["t"]), msg)
+        self.last_wall_ns = wall_ns
+        self.write(TOPIC_LOG, self.log_ns(item["t"]), wall_ns, msg)
 
-    def health(self, ring: ShmRing, log_time: int) -> None:
+    def health(self, ring: ShmRing) -> None:
         st = ring.stats
-        lag = (self.options.anchor_ns + time.monotonic_ns() - log_time) / 1e9
+        now = self.options.anchor_ns + time.monotonic_ns()
+        lag = (now - self.last_wall_ns) / 1e9
         msg = v1.RecorderHealth(
             sim_time=self.last_sim_time,
             queue_depth=max(0, ring.depth),
@@ -209,7 +237,7 @@ class EpisodeFile:
             flushes=self.flushes,
             writer_lag_s=max(0.0, lag),
         )
-        self.write(TOPIC_HEALTH, log_time, ns(self.last_sim_time), msg)
+        self.write(TOPIC_HEALTH, self.log_ns(self.last_sim_time), now, msg)
 
     # ------------------------------------------------------------------ durability
     def due(self) -> bool:
@@ -237,7 +265,14 @@ class EpisodeFile:
         self.file.close()
         os.replace(self.part, self.final)
         fsync_dir(self.final.parent)
-        return {"ok": True, "path": str(self.final), "messages": self.messages, "bytes": size}
+        return {
+            "ok": True,
+            "path": str(self.final),
+            "messages": self.messages,
+            "bytes": size,
+            "last_log_time": self.last_log_time,
+            "clamped_times": self.clamped,
+        }
 
     def abandon(self) -> None:
         """The session died: keep what was received, durable, as an unfinished ``.part``."""
@@ -276,7 +311,7 @@ def writer_main(ring: ShmRing, results, options: WriterOptions, parent_pid: int)
                         ep.abandon()
                     return
                 if ep is not None and failed is None and ep.due():
-                    ep.health(ring, ep.last_log_time)
+                    ep.health(ring)
                     ep.flush()
                     _publish(st, ep)
                 time.sleep(options.poll_s)
@@ -315,13 +350,13 @@ def writer_main(ring: ShmRing, results, options: WriterOptions, parent_pid: int)
                     if ep is None:
                         results.send({"ok": False, "error": "episode end without a begin"})
                     else:
-                        ep.health(ring, ep.last_log_time)
+                        ep.health(ring)
                         summary.setdefault("messages", ep.messages)
                         results.send(ep.finish({k: str(v) for k, v in summary.items()}))
                         ep = None
                         st[ST_EPISODE_OPEN] = 0
                 if ep is not None and ep.due():
-                    ep.health(ring, ep.last_log_time)
+                    ep.health(ring)
                     ep.flush()
                 if ep is not None:
                     _publish(st, ep)

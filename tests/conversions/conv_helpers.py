@@ -78,6 +78,7 @@ def rewrite_mcap(
         meta = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
         atts = list(reader.iter_attachments())
         msgs = list(reader.iter_messages(log_time_order=False))
+    log0 = min(m.log_time for _, _, m in msgs)  # log_time = sim time (ns) + this
     with open(dst, "wb") as out:
         index = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
         w = Writer(out, compression=CompressionType.ZSTD, index_types=index)
@@ -95,7 +96,7 @@ def rewrite_mcap(
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         for _, channel, m in msgs:
             if drop_ticks is not None and channel.topic in TICK_TOPICS:
-                if drop_ticks(int(round(m.publish_time / CONTROL_PERIOD_NS))):
+                if drop_ticks(int(round((m.log_time - log0) / CONTROL_PERIOD_NS))):
                     continue
             data = m.data if edit is None else edit(channel.topic, m.data)
             w.add_message(cids[channel.id], m.log_time, data, m.publish_time, m.sequence)

@@ -71,7 +71,10 @@ def test_message_counts_and_order(direct_recording, topics) -> None:
     assert log_times == sorted(log_times)
     ticks = topics["/teleop/tick"]
     assert [m.message.tick for m in ticks] == list(range(n))
-    assert [m.publish_time for m in ticks] == [round(r.t * 1e9) for r in direct_recording.records]
+    base = ticks[0].log_time - round(direct_recording.records[0].t * 1e9)
+    assert [m.log_time - base for m in ticks] == [
+        round(r.t * 1e9) for r in direct_recording.records
+    ]
     events = [schemas.v1.EpisodeEvent.Type.Name(m.message.type) for m in topics["/teleop/episode"]]
     assert events == ["START", "SAVE", "END"]
 
@@ -113,10 +116,12 @@ def test_ticks_round_trip_exactly(direct_recording, topics) -> None:
 def test_controller_frames_round_trip(direct_recording, topics) -> None:
     frames = [(r.t, f) for r in direct_recording.records for f in r.frames]
     msgs = topics["/teleop/controller_input"]
+    tick0 = topics["/teleop/tick"][0]
+    base = tick0.log_time - round(tick0.message.sim_time * 1e9)
     for (t, f), m in zip(frames, msgs, strict=True):
         c = m.message
         assert c.device_time == f.device_time and c.seq == f.seq and c.receipt_time == t
-        assert m.publish_time == round(f.device_time * 1e9)
+        assert m.log_time == base + round(t * 1e9)  # logged at the tick that consumed it
         for hand, h in ((c.left, f.left), (c.right, f.right)):
             assert np_equal([hand.position.x, hand.position.y, hand.position.z], h.position)
             assert np_equal(schemas.quat_wxyz(hand.orientation), h.orientation)
@@ -276,3 +281,78 @@ def test_tf_composes_to_the_simulated_body_poses(topics, scene) -> None:
         assert np.allclose(np.abs(world_q @ d.xquat[b]), 1.0, atol=1e-9)
     bp, bq = pose(tf["box"])
     assert np.allclose(bp, d.xpos[m.body("box").id], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- issue #14, 7
+def test_log_time_is_the_simulation_clock_and_publish_time_the_wall_clock(
+    direct_recording, topics
+) -> None:
+    """A headless episode runs many times faster than real time: with wall-clock log times it
+    played that much too fast in Foxglove and Rerun. Log time = session start + sim time."""
+    ticks = topics[schemas.TOPIC_TICK]
+    base = ticks[0].log_time - round(ticks[0].message.sim_time * 1e9)
+    for m in ticks:
+        assert abs(m.log_time - base - m.message.sim_time * 1e9) <= 1.0
+    span_s = (ticks[-1].log_time - ticks[0].log_time) / 1e9
+    assert span_s == pytest.approx(149 * 0.02, abs=1e-6)
+    # every message of a tick is logged at the tick's sim time, controller frames included
+    tick_log = {round(m.message.sim_time * 1e9): m.log_time for m in ticks}
+    for topic in (schemas.TOPIC_COMMAND, schemas.TOPIC_WRENCH):
+        for m in topics[topic]:
+            assert m.log_time == tick_log[round(m.message.sim_time * 1e9)]
+    frames = topics[schemas.TOPIC_CONTROLLER_INPUT]
+    assert frames and all(m.log_time in set(tick_log.values()) for m in frames)
+    # publish time: the wall clock when the session enqueued it (epoch ns, this hour)
+    import time
+
+    pubs = [m.publish_time for m in ticks]
+    assert pubs == sorted(pubs) and abs(pubs[-1] - time.time_ns()) < 3600e9
+    assert abs(base - pubs[0]) < 3600e9  # the session's start on the same epoch clock
+
+
+def test_episodes_of_a_session_follow_each_other_on_the_log_clock(session_run) -> None:
+    files = sorted(session_run.folder.glob("episode_*.mcap"))
+    assert len(files) == 2
+    spans = []
+    for f in files:
+        times = [m.log_time for m in iter_messages(f)]
+        spans.append((min(times), max(times)))
+    assert spans[1][0] > spans[0][1]
+
+
+def test_old_files_with_sim_time_in_publish_time_still_read(direct_recording, tmp_path) -> None:
+    """Files written before the change carry sim time in publish_time and the wall clock in
+    log_time; the converter's /tf reader used publish_time for the tick."""
+    from mcap.writer import Writer
+
+    from conversions.recording import read_episode
+
+    src = direct_recording.path
+    old = tmp_path / "episode_000000.mcap"
+    with open(src, "rb") as f, open(old, "wb") as out:
+        reader = make_reader(f)
+        summary, header = reader.get_summary(), reader.get_header()
+        w = Writer(out)
+        w.start(profile=header.profile, library=header.library)
+        sids = {
+            k: w.register_schema(s.name, s.encoding, s.data) for k, s in summary.schemas.items()
+        }
+        cids = {
+            k: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id], dict(c.metadata))
+            for k, c in summary.channels.items()
+        }
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        base = None
+        for _, channel, m in reader.iter_messages():
+            base = m.log_time if base is None else base
+            sim_ns = m.log_time - base  # the scene and the first state are at sim time 0
+            w.add_message(cids[channel.id], m.publish_time, m.data, sim_ns, m.sequence)
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, dict(meta.metadata))
+        w.finish()
+    new_rec, old_rec = read_episode(src, tf=True), read_episode(old, tf=True)
+    np.testing.assert_array_equal(new_rec.tf.tick, old_rec.tf.tick)
+    np.testing.assert_array_equal(new_rec.tf.pos, old_rec.tf.pos)
+    np.testing.assert_array_equal(new_rec.ticks.q, old_rec.ticks.q)
+    assert new_rec.tf.tick[0] == 0 and np.all(np.diff(new_rec.tf.tick) == 1)
