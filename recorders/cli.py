@@ -278,9 +278,9 @@ def recover_main(argv: list[str] | None = None) -> int:
     try:
         with FolderLock(folder):
             manifest = Manifest.rebuild(folder) if args.rebuild_manifest else Manifest.load(folder)
+            results = recover_folder(folder, manifest)  # reconciles the manifest first
             for note in manifest.notes:
                 print(f"manifest: {note}", file=sys.stderr)
-            results = recover_folder(folder, manifest)
             if args.rebuild_manifest:
                 manifest.save()
     except OutputDirError as e:

@@ -121,6 +121,40 @@ class Manifest:
                 m.notes.append(f"{p.name}: not added ({e})")
         return m
 
+    def reconcile(self) -> list[str]:
+        """Repair the manifest from the folder (the caller holds the folder's lock): remove the
+        temporary files of a save that was cut off (``.manifest.json.*``), and add an entry,
+        from the file's own metadata, for every finished episode file the manifest lacks (a
+        kill between the temporary file's fsync and its rename loses the last one). Saves when
+        anything changed; returns one note per repair (also kept in :attr:`notes`)."""
+        notes = []
+        for tmp in sorted(self.folder.glob(f".{MANIFEST_NAME}.*")):
+            try:
+                tmp.unlink()
+            except OSError:
+                continue
+            notes.append(f"removed {tmp.name}, left by a save that was cut off")
+        listed = {e.file for e in self.episodes}
+        added = []
+        for p in sorted(self.folder.glob(f"{EPISODE_PREFIX}*.mcap")):
+            if p.name in listed:
+                continue
+            from recorders.reading import entry_from_file
+
+            try:
+                self.upsert(entry_from_file(p))
+            except Exception as e:  # one unreadable file must not hide the others
+                notes.append(f"{p.name}: missing from {MANIFEST_NAME} and unreadable ({e})")
+                continue
+            added.append(p.name)
+        if added:
+            notes.append(
+                f"added {', '.join(added)} to {MANIFEST_NAME} from the files' own metadata"
+            )
+            self.save()
+        self.notes += notes
+        return notes
+
     def upsert(self, entry: EpisodeEntry) -> None:
         """Add ``entry`` or replace the one for the same file."""
         for i, e in enumerate(self.episodes):

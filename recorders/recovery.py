@@ -197,10 +197,12 @@ def recover_part(part: Path) -> RecoveryResult:
 
 def recover_folder(folder: Path, manifest: Manifest | None = None) -> list[RecoveryResult]:
     """Recover every ``*.mcap.part`` in ``folder`` and record them in its manifest (the caller
-    holds the folder's lock). Returns one result per recovered file; a file that cannot be
+    holds the folder's lock), after :meth:`Manifest.reconcile` has added the finished files it
+    lacked (its notes say so). Returns one result per recovered file; a file that cannot be
     recovered raises."""
     folder = Path(folder)
     manifest = manifest or Manifest.load(folder)
+    manifest.reconcile()
     out = []
     for part in sorted(folder.glob(f"*{PART_SUFFIX}")):
         r = recover_part(part)

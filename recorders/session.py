@@ -285,6 +285,7 @@ class RecordSession:
                 raise SessionError(str(e)) from e
             with FolderLock(out):
                 manifest = Manifest.load(out)
+                manifest.reconcile()  # entries a kill cut off are rebuilt from the files
                 for note in manifest.notes:
                     self.status.message(f"manifest: {note}")
                 if cfg.recover:

@@ -9,6 +9,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -338,3 +339,58 @@ def test_recover_session_on_a_clean_folder(tmp_path: Path) -> None:
 def test_manifest_entry_json_is_plain(session_run) -> None:
     data = json.loads((session_run.folder / "manifest.json").read_text())
     assert all(isinstance(e["sha256"], str) and len(e["sha256"]) == 64 for e in data["episodes"])
+
+
+# ----------------------------------------------------------------------------- issue #14, 5
+KILL_AT_MANIFEST_RENAME = """
+import os, sys
+real = os.replace
+def replace(src, dst, *a, **k):
+    if str(dst).endswith("manifest.json"):  # after the temporary file's fsync, before the rename
+        os.kill(os.getpid(), 9)
+    return real(src, dst, *a, **k)
+os.replace = replace
+from recorders.cli import record_main
+sys.exit(record_main(sys.argv[1:]))
+"""
+
+
+def _killed_at_manifest_rename(out: Path) -> None:
+    r = subprocess.run(
+        [sys.executable, "-c", KILL_AT_MANIFEST_RENAME, "--out", str(out), "--episodes", "1"],
+        capture_output=True,
+        env=cli_env(),
+        timeout=180,
+    )
+    assert r.returncode == -signal.SIGKILL, r.stderr.decode()[-2000:]
+    assert (out / "episode_000000.mcap").is_file()
+    assert list(out.glob(".manifest.json.*")), "the killed session left its temporary manifest"
+    assert not Manifest.load(out).episodes
+
+
+def test_a_kill_between_manifest_fsync_and_rename_is_repaired_by_recovery(tmp_path: Path) -> None:
+    """Issue #14, 5: the episode's entry was lost, a .manifest.json.* left, and neither
+    recover-session nor the next session repaired it. The files are the truth."""
+    out = tmp_path / "rec"
+    _killed_at_manifest_rename(out)
+    r = subprocess.run(
+        [*cli("recover_main"), str(out)], capture_output=True, text=True, env=cli_env()
+    )
+    assert r.returncode == 0, r.stderr
+    (entry,) = Manifest.load(out).episodes
+    assert entry.file == "episode_000000.mcap" and entry.outcome == "save" and entry.ticks > 100
+    assert not list(out.glob(".manifest.json.*"))
+    assert "episode_000000.mcap" in r.stdout + r.stderr
+
+
+def test_a_kill_between_manifest_fsync_and_rename_is_repaired_at_the_next_start(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "rec"
+    _killed_at_manifest_rename(out)
+    r = _record("--out", str(out), "--episodes", "1")
+    assert r.returncode == 0, r.stderr
+    entries = Manifest.load(out).episodes
+    assert [e.file for e in entries] == ["episode_000000.mcap", "episode_000001.mcap"]
+    assert all(e.outcome == "save" for e in entries)
+    assert not list(out.glob(".manifest.json.*"))
