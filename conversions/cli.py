@@ -37,7 +37,8 @@ Reading it back offline: HF_HUB_OFFLINE=1, then
   LeRobotDataset("local/g1_teleop", root="datasets/g1_teleop")
   lerobot-dataset-viz --repo-id local/g1_teleop --root datasets/g1_teleop --episode-index 0
 Exit status: 0 done (also when --append found nothing new), 1 conversion failed (the message
-names the file; the dataset at --root is unchanged), 2 bad arguments or a missing input.
+names the file; the dataset at --root is unchanged), 2 bad arguments or a missing input (also
+an input folder without episode files).
 """
 
 
@@ -136,7 +137,7 @@ def convert_main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
     from conversions.dataset import ConvertConfig, convert_sessions
-    from conversions.errors import ConversionError
+    from conversions.errors import ConversionError, NoInputError
     from conversions.frames import ResampleConfig
 
     def err(msg: str) -> None:
@@ -168,6 +169,9 @@ def convert_main(argv: list[str] | None = None) -> int:
     say = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     try:
         report = convert_sessions(args.inputs, config, log=say)
+    except NoInputError as e:  # an input folder without episode files: as a missing input
+        err(str(e))
+        return EXIT_USAGE
     except ConversionError as e:
         err(str(e))
         return EXIT_FAILED

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from conversions.dataset_writer import DatasetWriter
-from conversions.errors import ConversionError, RecordingError
+from conversions.errors import ConversionError, NoInputError, RecordingError
 from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
 from conversions.frames import EpisodePieces, ResampleConfig, build_pieces, episode_dynamics
 from conversions.lerobot_io import VIDEO_BACKEND, quiet_lerobot
@@ -294,13 +294,21 @@ class _LeRobotWriter:
 
 
 def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs. A zombie (exited, not yet reaped) does not, though
+    kill(pid, 0) succeeds on it: /proc says so where there is one."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
+        pass
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:  # gone meanwhile, or no /proc here (then kill() is all we know)
+        return not Path("/proc/self").exists()
+    except OSError:
         return True
-    return True
+    return stat.rsplit(")", 1)[-1].split()[:1] != ["Z"]
 
 
 def cleanup_stale(root: Path, say: Callable[[str], None]) -> None:
@@ -362,7 +370,7 @@ def convert_sessions(
         report.messages.append(msg)
         say(msg)
     if not files:
-        raise ConversionError(
+        raise NoInputError(
             f"no episode files (*.mcap) in {where}; record some with `record-session --out DIR`"
         )
     with _Lock(root):

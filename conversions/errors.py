@@ -16,3 +16,7 @@ class RecordingError(ConversionError):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+class NoInputError(ConversionError):
+    """The inputs hold nothing to convert (no episode files): a usage error (exit status 2)."""

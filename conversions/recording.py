@@ -507,6 +507,13 @@ def read_info(
     except Exception as e:  # mcap raises many types; all mean a damaged file
         raise _damaged(path, e) from e
     session = meta.get(METADATA_SESSION, {})
+    teleop_topics = {c.topic for c in file_summary.channels.values()} if file_summary else set()
+    if not session and METADATA_EPISODE not in meta and TOPIC_TICK not in teleop_topics:
+        raise RecordingError(
+            path,
+            "not a teleop recording: no session or episode metadata and no "
+            f"{TOPIC_TICK} channel; convert only files written by record-session",
+        )
     fmt = session.get("recording_format")
     if fmt is not None and fmt != RECORDING_FORMAT:
         raise RecordingError(

@@ -38,7 +38,7 @@ def test_convert_errors_are_one_line(session, tmp_path: Path, capsys) -> None:
     assert rc == 2 and "no such folder" in err and err.count("\n") == 1
     (tmp_path / "empty").mkdir()
     rc, _, err = _run(convert_main, [str(tmp_path / "empty"), "--root", str(root)], capsys)
-    assert rc == 1 and "no episode files" in err and err.count("\n") == 1
+    assert rc == 2 and "no episode files" in err and err.count("\n") == 1  # as --help says
     rc, _, err = _run(
         convert_main, [str(session.folder), "--root", str(root), "--fps", "30"], capsys
     )
@@ -78,3 +78,54 @@ def test_append_and_overwrite_exclude_each_other(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as e:
         convert_main([str(tmp_path), "--root", str(tmp_path / "d"), "--append", "--overwrite"])
     assert e.value.code == 2
+
+
+# ----------------------------------------------------------------------------- issue #14, 8
+def _unrelated_mcap(path: Path) -> Path:
+    """A valid MCAP file with nothing of record-session in it."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="someone else")
+        sid = w.register_schema("chatter", "jsonschema", b'{"type": "object"}')
+        cid = w.register_channel("/chatter", "json", sid)
+        for i in range(10):
+            w.add_message(cid, i * 1000, b'{"hello": "world"}', i * 1000)
+        w.add_metadata("robot", {"name": "not a G1"})
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize("flags", [[], ["--include-failed"]])
+def test_an_unrelated_mcap_is_not_a_teleop_recording(tmp_path: Path, capsys, flags) -> None:
+    folder = tmp_path / "other"
+    folder.mkdir()
+    f = _unrelated_mcap(folder / "episode_000000.mcap")
+    rc, _, err = _run(convert_main, [str(folder), "--root", str(tmp_path / "ds"), *flags], capsys)
+    assert rc == 1 and "not a teleop recording" in err and str(f) in err, err
+    assert "--include-failed" not in err and err.count("\n") == 1
+
+
+def test_a_stale_temp_folder_of_a_zombie_conversion_is_removed(tmp_path: Path) -> None:
+    """A conversion killed while its parent never reaped it stays a zombie: kill(pid, 0)
+    succeeds on it, so its temporary dataset used to be kept as if it were still running."""
+    import time
+
+    from conversions.dataset import cleanup_stale
+
+    child = subprocess.Popen(["sleep", "0"])
+    try:
+        stat = Path(f"/proc/{child.pid}/stat")
+        deadline = time.monotonic() + 10
+        while stat.read_text().rsplit(")", 1)[1].split()[0] != "Z":  # exited, not reaped
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        root = tmp_path / "ds"
+        stale = tmp_path / f"ds.tmp-{child.pid}"
+        (stale / "meta").mkdir(parents=True)
+        said: list[str] = []
+        cleanup_stale(root, said.append)
+        assert not stale.exists() and said and stale.name in said[0]
+    finally:
+        child.wait()
