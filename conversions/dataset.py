@@ -30,6 +30,7 @@ from conversions.errors import ConversionError, NoInputError, RecordingError
 from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
 from conversions.frames import EpisodePieces, ResampleConfig, build_pieces, episode_dynamics
 from conversions.lerobot_io import VIDEO_BACKEND, quiet_lerobot
+from conversions.progress import Progress
 from conversions.recording import (
     EpisodeInfo,
     find_episode_files,
@@ -581,6 +582,12 @@ def _finish_and_swap(build: _Build) -> None:
         raise
 
 
+def _import_lerobot() -> None:
+    """Import what the writers use of LeRobot now, while the bar says so (~15 s the first
+    time in a process), rather than inside the first episode."""
+    import lerobot.datasets.dataset_metadata  # noqa: F401
+
+
 def _convert_locked(
     files: list[Path],
     where: str,
@@ -592,8 +599,6 @@ def _convert_locked(
 ) -> ConversionReport:
     """The conversion, with the lock held: check the target, select and read each file, write
     its pieces into a temporary dataset, then finalize, verify and swap it into place."""
-    from tqdm import tqdm
-
     cleanup_stale(root, say)
     appending, existing = _open_target(root, config)
     build = _Build(
@@ -607,24 +612,28 @@ def _convert_locked(
     )
     known = {r["sha256"]: r["source_path"] for r in existing}
     seen: dict[str, Path] = {}
-    with quiet_lerobot():
-        try:
-            bar = tqdm(
-                files, desc="converting", unit="episode", disable=not config.progress, leave=False
-            )
-            for path in bar:
-                sel = _select_or_skip(path, config, known, seen, report, say)
-                if sel is not None:
-                    _add_pieces(build, sel, report)
-                    bar.set_postfix(added=len(build.added))
-        except BaseException:
-            build.abandon()
-            raise
-        if build.ds is None:
-            report = _nothing_added(build, where, report, say)
-            report.wall_s = time.perf_counter() - t_start
-            return report
-        _finish_and_swap(build)
+    with Progress(len(files), config.progress) as bar:
+        say = bar.wrap(say)
+        with quiet_lerobot():  # imports datasets (and LeRobot below): the slow start
+            _import_lerobot()
+            bar.phase("converting", restart_clock=True)
+            try:
+                for path in files:
+                    sel = _select_or_skip(path, config, known, seen, report, say)
+                    if sel is not None:
+                        _add_pieces(build, sel, report)
+                    bar.done_file(path, len(build.added))
+            except BaseException:
+                build.abandon()
+                raise
+            if build.ds is None:
+                bar.phase("nothing added")
+                report = _nothing_added(build, where, report, say)
+                report.wall_s = time.perf_counter() - t_start
+                return report
+            bar.phase("finalizing")
+            _finish_and_swap(build)
+            bar.phase("done")
     report.added = build.added
     report.changed = True
     report.total_episodes = build.next_index

@@ -4,7 +4,9 @@ LeRobot in a fresh process costs ~15 s here."""
 
 from __future__ import annotations
 
+import io
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -129,3 +131,29 @@ def test_a_stale_temp_folder_of_a_zombie_conversion_is_removed(tmp_path: Path) -
         assert not stale.exists() and said and stale.name in said[0]
     finally:
         child.wait()
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_convert_shows_progress_on_a_terminal_and_is_quiet_otherwise(
+    session, tmp_path: Path, monkeypatch
+) -> None:
+    """The bar names its phases (the LeRobot import and the finalizing take most of a small
+    conversion's time), counts the files and stays on screen; without a terminal: no bar."""
+    root = tmp_path / "ds"
+    args = [str(session.folder), "--root", str(root), "--repo-id", REPO_ID]
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert convert_main(args) == 0
+    text = tty.getvalue()
+    for phase in ("loading LeRobot", "converting", "finalizing"):
+        assert phase in text, text
+    last = [line for line in text.split("\r") if line.strip()][-1]
+    assert last.startswith("done: 100%") and "2/2" in last and "2 added" in last, last
+    plain = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", plain)
+    assert convert_main([*args, "--overwrite"]) == 0
+    assert "\r" not in plain.getvalue() and "converting" not in plain.getvalue()
