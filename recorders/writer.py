@@ -23,6 +23,7 @@ This module must not import MuJoCo: the process starts with ``spawn`` and should
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -195,6 +196,10 @@ class EpisodeFile:
         """Write one packed tick enqueued at ``wall_ns``; returns its sim time (s). Every
         message of the tick (its controller frames too) is logged at the tick's sim time."""
         packed = unpack(self.encoder.layout, payload)
+        sc = packed.frame_scalars
+        if len(sc) and not _frame_clocks_ok(sc):
+            packed = dataclasses.replace(packed, frame_scalars=_bounded_frame_clocks(sc))
+            self.clamped += 1
         t = float(packed.t)
         log_time = self.log_ns(t)
         self.last_wall_ns = wall_ns
@@ -372,6 +377,25 @@ def writer_main(ring: ShmRing, results, options: WriterOptions, parent_pid: int)
                     ep = None
     finally:
         ring.close()
+
+
+MAX_FRAME_TIME_S = 9e9
+"""Device times are written as int64 ns (timestamps) and seq as a varint: beyond these bounds
+(or non-finite) a controller frame's clocks are clamped, never passed on (the sources and the
+loop already bound them; this is the last line)."""
+MAX_FRAME_SEQ = float(2**62)
+
+
+def _frame_clocks_ok(sc: np.ndarray) -> bool:
+    d, q = sc[:, 0], sc[:, 1]
+    return bool(np.all((d >= 0) & (d <= MAX_FRAME_TIME_S) & (q >= 0) & (q <= MAX_FRAME_SEQ)))
+
+
+def _bounded_frame_clocks(sc: np.ndarray) -> np.ndarray:
+    out = np.array(sc)
+    out[:, 0] = np.clip(np.nan_to_num(out[:, 0]), 0.0, MAX_FRAME_TIME_S)
+    out[:, 1] = np.clip(np.nan_to_num(out[:, 1]), 0.0, MAX_FRAME_SEQ)
+    return out
 
 
 def _yield_to_control_loop() -> None:

@@ -62,6 +62,15 @@ class TickRecord:
     success: bool  # success condition held long enough (latched)
 
 
+MAX_DEVICE_LEAD_S = 10.0
+"""A frame's device time may run ahead of the last accepted frame's by at most the control
+clock's advance since then plus this (s); a frame beyond it (or non-finite) is a clock that
+jumped, and is dropped before the clutch and the safety layer see it: once the safety layer's
+clock had jumped, every later frame was "time went backwards" and the arms stayed held."""
+MAX_DEVICE_TIME_S = 1e8
+"""The first frame of an episode needs a finite device time within ±this (s, ~3 years)."""
+
+
 class PendingTick(NamedTuple):
     """What :meth:`TeleopLoop.observe` saw, kept for :meth:`TeleopLoop.apply` of the same
     tick. ``obs`` stays last (callers read ``loop._pending[-1]``)."""
@@ -81,6 +90,7 @@ class EpisodeStatus:
     marked: str | None = None  # "success" | "fail" when the operator marks it
     success_streak: int = 0
     events: list[tuple[float, str]] = field(default_factory=list)
+    frames_dropped: int = 0  # frames whose device time leapt (see MAX_DEVICE_LEAD_S)
 
 
 class TeleopLoop:
@@ -103,6 +113,8 @@ class TeleopLoop:
         self.buttons = ButtonEdges()
         self.status = EpisodeStatus()
         self._frame_time: float | None = None
+        self._frame_ref: tuple[float, float] | None = None  # last accepted (device, control) s
+        self._dropped_note: list[str] = []
         self._grippers = np.zeros(2)
         self._pending: PendingTick | None = None
 
@@ -118,6 +130,8 @@ class TeleopLoop:
         self.controller.reset(q)
         self.status = EpisodeStatus()
         self._frame_time = None
+        self._frame_ref = None
+        self._dropped_note = []
         self._grippers = np.zeros(2)
         self._pending = None
         self.source.reset(self.sim.scene_state(), np.random.default_rng(rng.integers(2**63)))
@@ -130,6 +144,8 @@ class TeleopLoop:
         t = sim.t
         scene = sim.scene_state()
         frames = self.source.poll(t, scene)
+        if frames:
+            frames = self._keep_to_the_clock(frames, t)
         events: list[str] = []
         for f in frames:  # a press anywhere within the tick counts
             for b in self.buttons.update(f):
@@ -155,6 +171,29 @@ class TeleopLoop:
         )
         self._pending = PendingTick(t, frames, events, engaged, verdict, obs)
         return obs
+
+    def _keep_to_the_clock(self, frames: list[ControllerFrame], t: float) -> list[ControllerFrame]:
+        """``frames`` without those whose device time leapt ahead of the control clock ``t`` s
+        (see MAX_DEVICE_LEAD_S); each drop is counted and named in the tick's reasons."""
+        ref = self._frame_ref
+        kept = []
+        for f in frames:
+            d = f.device_time
+            if ref is None:
+                ok = abs(d) <= MAX_DEVICE_TIME_S
+            else:
+                ok = d - ref[0] <= t - ref[1] + MAX_DEVICE_LEAD_S
+            if ok:
+                ref = (d, t)
+                kept.append(f)
+            else:
+                self.status.frames_dropped += 1
+                self._dropped_note.append(
+                    f"input: dropped frame {f.seq}: its device time {d:.6g} s leapt ahead of "
+                    "the control clock"
+                )
+        self._frame_ref = ref
+        return kept
 
     @property
     def active(self) -> np.ndarray:
@@ -186,7 +225,7 @@ class TeleopLoop:
             q_command=np.array(safe.q_target),
             tau_ff=np.array(safe.tau_ff),
             held=np.array(safe.held),
-            reasons=verdict.reasons + safe.reasons,
+            reasons=verdict.reasons + safe.reasons + self._take_dropped_note(),
             q=q1,
             qd=qd1,
             tau=result.tau,
@@ -196,6 +235,12 @@ class TeleopLoop:
             events=tuple(events),
             success=self.status.success,
         )
+
+    def _take_dropped_note(self) -> tuple[str, ...]:
+        if not self._dropped_note:
+            return ()
+        note, self._dropped_note = tuple(self._dropped_note), []
+        return note
 
     def tick(self) -> TickRecord:
         """Run one 50 Hz control tick with this loop's controller."""

@@ -356,3 +356,32 @@ def test_old_files_with_sim_time_in_publish_time_still_read(direct_recording, tm
     np.testing.assert_array_equal(new_rec.tf.pos, old_rec.tf.pos)
     np.testing.assert_array_equal(new_rec.ticks.q, old_rec.ticks.q)
     assert new_rec.tf.tick[0] == 0 and np.all(np.diff(new_rec.tf.tick) == 1)
+
+
+@pytest.mark.parametrize("bad", [2e10, 1e300, float("nan"), -5.0])
+def test_the_writer_clamps_frame_clocks_that_do_not_fit(tmp_path, scene, bad) -> None:
+    """Issue #14, 1: a controller frame with device time 2e10 s made the writer fail ('Q'
+    format requires 0 <= number <= 2^64 − 1) and left a .part. The sources bound it now; the
+    writer is the last line: out-of-range clocks are clamped and counted, never fatal."""
+    import dataclasses
+
+    from teleop_data.vr_input import ControllerFrame
+
+    sim, loop = scene.sim, scene.loop
+    loop.reset(2)
+    r = loop.tick()
+    while not r.frames:
+        r = loop.tick()
+    f = r.frames[0]
+    odd = dataclasses.replace(r, frames=[ControllerFrame(f.left, f.right, bad, 2**63)])
+    with Recorder() as rec:
+        rec.begin_episode(
+            tmp_path / "episode_000000.mcap.part", 0, sim.model, sim.data, "ik", {}, {}, 0.0
+        )
+        assert rec.tick(r) and rec.tick(odd) and rec.tick(r)
+        res = rec.end_episode({"outcome": "save"})
+    assert res["ok"] and res["clamped_times"] == 1
+    msgs = _by_topic(res["path"])["/teleop/controller_input"]
+    assert len(msgs) == 1 + 2 * len(r.frames)
+    times = [m.message.device_time for m in msgs]
+    assert all(0.0 <= t <= 9e9 for t in times), times
