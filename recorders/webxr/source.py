@@ -365,10 +365,12 @@ class WebXRInput:
         held = [bool(rec.held[0]), bool(rec.held[1])]
         ep.engaged, ep.held = engaged, held
         ep.success = bool(rec.success)
+        ended_now = False
         for e in rec.events:
             if e in ("save", "discard") and ep.outcome is None:
                 ep.outcome = e
                 ep.state = "ended"
+                ended_now = True  # the episode's last word on latency and drops, below
             elif e in ("mark_success", "mark_fail"):
                 ep.marked = e.removeprefix("mark_")
         dt = 0.0 if self._last_tick_t is None else max(0.0, ep.t - self._last_tick_t)
@@ -421,7 +423,7 @@ class WebXRInput:
                     )
                 )
             self._client_seen = seen
-        if now >= self._next_log:
+        if now >= self._next_log or ended_now:
             self._next_log = now + cfg.log_interval_s
             lines.append(("info", LATENCY_LOG_PREFIX + json.dumps(self.latency_summary(True))))
         return lines

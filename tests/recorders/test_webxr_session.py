@@ -142,7 +142,7 @@ def _episode(tmp: Path, proc: subprocess.Popen, err: Lines, during=None) -> tupl
             time.sleep(0.8)
             if during is not None:
                 during(driver)
-            time.sleep(1.2)  # past one latency line (log_interval_s = 1 s)
+            time.sleep(0.5)
             driver.press("A")
             rc = proc.wait(timeout=60)
         finally:
