@@ -187,7 +187,6 @@ class WebXRServer:
         self.port: int | None = None
         self._conns: set = set()
         self.guard = ConnectionGuard(count=self._count)
-        self._fd_errors = 0
         self._rejects: dict[int, str | None] = {}  # id(connection) → why its upgrade is refused
         self._allowed_hosts = self._host_names()
         self._files = {k: (STATIC_DIR / v) for k, v in STATIC_FILES.items()}
