@@ -305,15 +305,19 @@ class TickEncoder:
                 plan.append((OP_POSES, key, range(n_poses, n_poses + f.width)))
                 n_poses += f.width
         self._n_pose_records = n_poses
+        names = list(self._pose_start)
+        if names:
+            self._pose_block = (
+                (off[f"{names[0]}_pos"][0], off[f"{names[-1]}_pos"][1]),
+                (off[f"{names[0]}_quat"][0], off[f"{names[-1]}_quat"][1]),
+            )
         return plan
 
     def _fill_poses(self, vec: np.ndarray) -> wire.PoseRecords:
-        """The tick table's pose fields, in order, as pose records of this tick."""
-        f, names = self._f, self._pose_start
-        self._poses.fill(
-            np.concatenate([f(vec, f"{n}_pos").reshape(-1, 3) for n in names]),
-            np.concatenate([f(vec, f"{n}_quat").reshape(-1, 4) for n in names]),
-        )
+        """The tick table's pose fields, in order, as pose records of this tick (their
+        positions and quaternions are adjacent slots of the packed tick)."""
+        (pa, pb), (qa, qb) = self._pose_block
+        self._poses.fill(vec[pa:pb].reshape(-1, 3), vec[qa:qb].reshape(-1, 4))
         return self._poses
 
     def _control_tick(self, packed: UnpackedTick, poses: wire.PoseRecords) -> bytes:

@@ -70,14 +70,17 @@ TickRecord attribute); q_raw and tau_raw are the controller's command before the
 
 def float_slots(schema: TickSchema = CONTROL_TICK) -> tuple[tuple[str, int, str], ...]:
     """(slot, width, TickRecord attribute) of every float64 slot of a packed tick's fixed
-    block, in order: the tick table's float vectors (optional ones included), its poses as
-    ``<name>_pos`` (3 per pose) and ``<name>_quat`` (4 per pose, wxyz), then
-    :data:`EXTRA_FLOATS`."""
-    out = [(f.name, f.width, f.source) for f in schema.doubles]
-    for f in schema.poses:
-        out += ((f"{f.name}_pos", 3 * f.width, f"{f.source}_pos"),)
-        out += ((f"{f.name}_quat", 4 * f.width, f"{f.source}_quat"),)
-    return (*out, *EXTRA_FLOATS)
+    block, in order: the tick table's float vectors that every tick has, its poses'
+    positions as ``<name>_pos`` (3 per pose; all poses' positions adjacent, so the writer
+    reads them as one block) then their quaternions as ``<name>_quat`` (4 per pose, wxyz),
+    :data:`EXTRA_FLOATS`, and last the table's optional float vectors (zeros when absent), so
+    the packer appends them after everything it always sends."""
+    out = [(f.name, f.width, f.source) for f in schema.doubles if not f.optional]
+    out += [(f"{f.name}_pos", 3 * f.width, f"{f.source}_pos") for f in schema.poses]
+    out += [(f"{f.name}_quat", 4 * f.width, f"{f.source}_quat") for f in schema.poses]
+    out += EXTRA_FLOATS
+    out += [(f.name, f.width, f.source) for f in schema.optional]
+    return tuple(out)
 
 
 TICK_FIELDS: tuple[tuple[str, int], ...] = tuple((n, w) for n, w, _ in float_slots())
@@ -285,26 +288,35 @@ class TickPacker:
         self.fixed = self.layout.fixed
         self._bool_bytes = self.layout.bool_bytes
         self._zero_raw = (np.zeros(14), np.zeros(14))
-        sources = [src for _, _, src in float_slots(schema) if src]  # the raw command: no src
-        self._get_floats = attrgetter(*sources)
+        optional = {f.name for f in schema.optional}
+        always = [src for name, _, src in float_slots(schema) if src and name not in optional]
+        self._get_floats = attrgetter(*always)  # the raw command has no source: an argument
         self._get_bools = attrgetter(*(f.source for f in schema.bools))
-        self._optional = tuple(
-            (sources.index(f.source), np.zeros(f.width)) for f in schema.optional
-        )
+        opt = [f.source for f in schema.optional]
+        self._get_optional = attrgetter(*opt) if len(opt) > 1 else None
+        self._optional_sources = tuple(opt)
+        self._zeros = tuple(np.zeros(f.width) for f in schema.optional)
 
-    def _floats(self, rec) -> tuple[tuple | list, int]:
-        """The record's float arrays in slot order (before the raw command), with zeros for
-        its absent (None) optional fields, and the presence mask of those."""
-        floats = self._get_floats(rec)
+    def _optional(self, rec) -> tuple[tuple, int]:
+        """The record's optional float vectors (zeros where absent, None) and their presence
+        bit mask."""
+        if not self._zeros:
+            return (), 0
+        values = (
+            self._get_optional(rec)
+            if self._get_optional is not None
+            else (getattr(rec, self._optional_sources[0]),)
+        )
         present = 0
-        if self._optional:
-            floats = list(floats)
-            for bit, (i, zeros) in enumerate(self._optional):
-                if floats[i] is None:
-                    floats[i] = zeros
-                else:
-                    present |= 1 << bit
-        return floats, present
+        for bit, v in enumerate(values):
+            if v is not None:
+                present |= 1 << bit
+        if present == 0:  # the common case: no expert
+            return self._zeros, 0
+        if present == (1 << len(values)) - 1:
+            return values, present
+        filled = tuple(z if v is None else v for v, z in zip(values, self._zeros, strict=True))
+        return filled, present
 
     def pack(
         self,
@@ -323,7 +335,7 @@ class TickPacker:
         nf = len(frames)
         reasons = SEP.join(rec.reasons).encode() if rec.reasons else b""
         events = SEP.join(rec.events).encode() if rec.events else b""
-        floats, present = self._floats(rec)
+        optional, present = self._optional(rec)
         scalars = [
             tick,
             rec.t,
@@ -335,7 +347,8 @@ class TickPacker:
             raw is not None,
             present,
         ]
-        parts = [b"", *floats, *(raw or self._zero_raw), body_pos, body_quat]
+        parts = [b"", *self._get_floats(rec), *(raw or self._zero_raw), *optional]
+        parts += (body_pos, body_quat)
         for f in frames:
             lg, lt, ltr, lem, lb, lp, lq = _GET_HAND(f.left)
             rg, rt, rtr, rem, rb, rp, rq = _GET_HAND(f.right)
