@@ -125,3 +125,19 @@ def test_bad_expert_flags_fail_with_a_message(tmp_path, capsys, flags, message) 
     rc = record_main(["--out", str(tmp_path / "r"), "--episodes", "1", *flags])
     assert rc == 2
     assert message in capsys.readouterr().err
+
+
+def test_labels_survive_a_crash_like_every_tick(dagger, tmp_path) -> None:
+    """A labelled file cut mid-write (what a crash leaves) recovers with its labels: they ride
+    in the same queue slot and message as the tick."""
+    from recorders.recovery import recover_part
+
+    src = _files(dagger)[1]
+    part = tmp_path / "episode_000009.mcap.part"
+    part.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    out = recover_part(part).output
+    whole = read_episode(src, controller=False, logs=False).ticks
+    cut = read_episode(out, controller=False, logs=False).ticks
+    assert 0 < len(cut) < len(whole)
+    np.testing.assert_array_equal(cut.expert_q_command, whole.expert_q_command[: len(cut)])
+    np.testing.assert_array_equal(cut.expert_tau_ff, whole.expert_tau_ff[: len(cut)])
