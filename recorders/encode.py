@@ -256,9 +256,8 @@ class TickEncoder:
         self._pf_vr = wire.delimited(frame_id, FRAME_VR.encode())
         # teleop.v1.Pose, foxglove.Pose and HandState share their position and orientation
         # keys, so one record layout serves them all (checked here).
-        self._pose_keys = (k(v1.Pose.DESCRIPTOR, "position", "message"),) + (
-            k(v1.Pose.DESCRIPTOR, "orientation", "message"),
-        )
+        pose = v1.Pose.DESCRIPTOR
+        self._pose_keys = (k(pose, "position", "message"), k(pose, "orientation", "message"))
         for desc in (PoseInFrame.DESCRIPTOR.fields_by_name["pose"].message_type, hs):
             keys = (k(desc, "position", "message"), k(desc, "orientation", "message"))
             if keys != self._pose_keys:

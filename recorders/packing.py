@@ -232,7 +232,8 @@ def unpack(layout: TickLayout, payload: bytes) -> UnpackedTick:
     """Split a packed tick (see the module doc) into its parts; ValueError if it does not fit
     the layout."""
     head = HEAD_STRUCT.unpack_from(payload, 0)
-    nf, n_reason, n_event = int(head[3]), int(head[5]), int(head[6])
+    nf = int(head[H["n_frames"]])
+    n_reason, n_event = int(head[H["n_reason_bytes"]]), int(head[H["n_event_bytes"]])
     expect = layout.nbytes(nf, n_reason + n_event)
     if len(payload) != expect:
         raise ValueError(f"packed tick of {len(payload)} B does not match its layout ({expect} B)")
@@ -336,7 +337,7 @@ class TickPacker:
         reasons = SEP.join(rec.reasons).encode() if rec.reasons else b""
         events = SEP.join(rec.events).encode() if rec.events else b""
         optional, present = self._optional(rec)
-        scalars = [
+        scalars = [  # in HEAD's order
             tick,
             rec.t,
             rec.success,

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
+from google.protobuf.timestamp_pb2 import Timestamp
 
 WT_VARINT, WT_I64, WT_LEN = 0, 1, 2
 _VARINT_TYPES = {
@@ -67,15 +68,19 @@ def key(desc: Descriptor, name: str, kind: str) -> bytes:
     return varint(f.number << 3 | wt)
 
 
+_K_SECONDS = key(Timestamp.DESCRIPTOR, "seconds", "varint")
+_K_NANOS = key(Timestamp.DESCRIPTOR, "nanos", "varint")
+
+
 def delimited(k: bytes, body: bytes | memoryview) -> bytes:
     """A length-delimited field: key, length, body."""
     return b"".join((k, varint(len(body)), body))
 
 
 def timestamp(k: bytes, t_ns: int) -> bytes:
-    """A ``google.protobuf.Timestamp`` field at ``t_ns`` ≥ 0 ns."""
+    """A ``google.protobuf.Timestamp`` field at ``t_ns`` ≥ 0 ns (zero parts left out)."""
     sec, nanos = divmod(t_ns, 1_000_000_000)
-    body = (b"\x08" + varint(sec) if sec else b"") + (b"\x10" + varint(nanos) if nanos else b"")
+    body = (_K_SECONDS + varint(sec) if sec else b"") + (_K_NANOS + varint(nanos) if nanos else b"")
     return k + varint(len(body)) + body
 
 
