@@ -161,3 +161,30 @@ def test_the_old_tick_bytes_are_unchanged_without_labels(scene) -> None:
         assert not any(f.number > 19 for f, _ in parsed.ListFields())
         assert {f.name for f, _ in parsed.ListFields()} <= {f.name for f in old_fields}
         assert v1.ControlTick.FromString(data) == parsed
+
+
+def test_control_tick_bytes_equal_the_protobuf_librarys(scene) -> None:
+    """Byte for byte: where no scalar is at its default (which the library leaves out and the
+    wire encoder writes), the encoder's ControlTick is the library's serialization."""
+    names, parents, _ = tf_bodies(scene.sim.model)
+    spec = EpisodeSpec(5, "ik", names, parents, ("left_palm", "right_palm"))
+    encoder, packer = TickEncoder(spec), TickPacker(len(names))
+    d = scene.sim.data
+    scene.loop.reset(7)
+    recs = [r for r in (scene.loop.tick() for _ in range(40)) if r.frames][:4]
+    rng = np.random.default_rng(1)
+    checked = 0
+    for i, r in enumerate(recs):
+        labels = {"expert_q_command": rng.normal(size=14), "expert_tau_ff": rng.normal(size=14)}
+        for rec in (
+            dataclasses.replace(r, success=True),
+            dataclasses.replace(r, success=True, **labels),
+        ):
+            packed = unpack(
+                packer.layout, packer.pack(rec, None, 3 + i, 0, d.xpos[1:], d.xquat[1:])
+            )
+            data = encoder.encode(packed)[0][2]
+            ref = encoder.messages(packed)[0][2]
+            assert data == ref.SerializeToString(deterministic=True)
+            checked += 1
+    assert checked == 8
