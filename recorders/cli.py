@@ -245,15 +245,18 @@ def record_main(argv: list[str] | None = None) -> int:
         return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
     from teleop_data.robot import RobotModelError
 
+    session = RecordSession(config)
     try:
-        result = RecordSession(config).run()
+        result = session.run()
     except (OutputDirError, SessionError, ValueError, NotImplementedError) as e:
         return _fail(prog, str(e), 2)
     except (RecorderError, RobotModelError, OSError) as e:
         return _fail(prog, str(e), 1)
     except KeyboardInterrupt:
+        # e.g. stopped while waiting for the operator (no episode file open yet), or twice
+        code = 143 if session.stop_request == "SIGTERM" else 130
         return _fail(
-            prog, "interrupted; the unfinished episode is recovered at the next start", 130
+            prog, "interrupted; an unfinished episode is recovered at the next start", code
         )
     saved = sum(e.outcome == "save" for e in result.episodes)
     print(

@@ -323,6 +323,11 @@ class RecordSession:
         result.stopped_by = self._stop
         return result
 
+    @property
+    def stop_request(self) -> str | None:
+        """Why the session was asked to stop ("SIGINT", "SIGTERM", "low disk space"), if it was."""
+        return self._stop
+
     # ------------------------------------------------------------------ signals
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():

@@ -244,3 +244,23 @@ def test_idle_connections_up_to_the_fd_limit_leave_the_recording_alone(tmp_path:
     assert "Too many open files" not in text
     assert text.count("Traceback") == 0, text[-3000:]
     assert 1 <= text.count("refusing connections") <= 3, text[-3000:]
+
+
+@pytest.mark.slow
+def test_sigterm_while_waiting_for_the_operator_exits_143(tmp_path: Path) -> None:
+    """Stopped before the first A press: no episode file, and the exit status says SIGTERM."""
+    import os
+    import signal
+
+    proc = _record(tmp_path)
+    err = Lines(proc.stderr)
+    try:
+        err.wait_for("press A on the right controller to start", timeout=120)
+        os.kill(proc.pid, signal.SIGTERM)
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 143, err.text
+    assert not list((tmp_path / "rec").glob("episode_*"))
