@@ -132,7 +132,11 @@ def convert_parser() -> argparse.ArgumentParser:
         "`record-session --expert SPEC`; a file without labels stops the conversion, or is "
         "skipped with --skip-bad)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is shown only when stderr is a terminal)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors and the summary")
     return p
 
