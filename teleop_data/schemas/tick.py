@@ -162,11 +162,10 @@ TICK_FIELDS: tuple[TickField, ...] = (
 
 @dataclass(frozen=True)
 class TickSchema:
-    """A table of :class:`TickField` and views of it the consumers use. ``message`` is the
-    protobuf class it describes (default: the generated ``teleop.v1.ControlTick``)."""
+    """A table of :class:`TickField` (in field-number order) and the views of it that the
+    consumers use; :func:`message_class` gives its protobuf class."""
 
     fields: tuple[TickField, ...]
-    message_name: str = "teleop.v1.ControlTick"
 
     def __post_init__(self) -> None:
         numbers = [f.number for f in self.fields]
@@ -233,8 +232,7 @@ class TickSchema:
             "poses": fdp.TYPE_MESSAGE,
         }
         for f in self.fields:
-            x = d.field.add(name=f.name, number=f.number, type=types[f.kind], json_name=None)
-            x.ClearField("json_name")
+            x = d.field.add(name=f.name, number=f.number, type=types[f.kind])
             x.label = fdp.LABEL_OPTIONAL if f.kind in SCALAR_KINDS else fdp.LABEL_REPEATED
             if f.kind == "poses":
                 x.type_name = ".teleop.v1.Pose"
@@ -257,11 +255,13 @@ def message_class(schema: TickSchema = CONTROL_TICK):
 
 @lru_cache(maxsize=8)
 def _built_class(fields: tuple[TickField, ...]):
+    """A ``ControlTick``-like class for ``fields`` in its own descriptor pool (tests of a
+    table with a field the generated class does not have yet)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
     from teleop_data.schemas.teleop.v1 import teleop_pb2 as v1
 
     schema = TickSchema(fields)
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
     pool = descriptor_pool.DescriptorPool()
     base = descriptor_pb2.FileDescriptorProto()
     v1.DESCRIPTOR.CopyToProto(base)
