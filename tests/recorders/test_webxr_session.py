@@ -172,7 +172,6 @@ def _webxr_counts(path: Path) -> dict:
     return json.loads(lines[-1].removeprefix(LATENCY_LOG_PREFIX))["counts"]
 
 
-@pytest.mark.slow
 def test_far_future_frame_times_are_dropped_and_the_episode_is_saved(tmp_path: Path) -> None:
     """t = 2e13 ms made the writer fail ('Q' format) and left a .part; t = 1e12 ms wedged the
     input (A ignored). Both are dropped and counted; A still saves the episode."""
@@ -226,7 +225,6 @@ class IdleConnections:
             s.close()
 
 
-@pytest.mark.slow
 def test_idle_connections_up_to_the_fd_limit_leave_the_recording_alone(tmp_path: Path) -> None:
     """The probe's repro: ~1,000 idle TCP connections under `ulimit -n 1024` left the session no
     descriptors: handshakes timed out, and the saved episode was missing from the manifest.
@@ -246,7 +244,6 @@ def test_idle_connections_up_to_the_fd_limit_leave_the_recording_alone(tmp_path:
     assert 1 <= text.count("refusing connections") <= 3, text[-3000:]
 
 
-@pytest.mark.slow
 def test_sigterm_while_waiting_for_the_operator_exits_143(tmp_path: Path) -> None:
     """Stopped before the first A press: no episode file, and the exit status says SIGTERM."""
     import os
