@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from conversions.dataset_writer import DatasetWriter
-from conversions.errors import ConversionError, RecordingError
+from conversions.errors import ConversionError, NoInputError, RecordingError
 from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
 from conversions.frames import (
     ACTION_SOURCES,
@@ -36,6 +36,7 @@ from conversions.frames import (
     episode_dynamics,
 )
 from conversions.lerobot_io import VIDEO_BACKEND, quiet_lerobot
+from conversions.progress import Progress
 from conversions.recording import (
     EpisodeInfo,
     find_episode_files,
@@ -312,13 +313,21 @@ class _LeRobotWriter:
 
 
 def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs. A zombie (exited, not yet reaped) does not, though
+    kill(pid, 0) succeeds on it: /proc says so where there is one."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
+        pass
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:  # gone meanwhile, or no /proc here (then kill() is all we know)
+        return not Path("/proc/self").exists()
+    except OSError:
         return True
-    return True
+    return stat.rsplit(")", 1)[-1].split()[:1] != ["Z"]
 
 
 def cleanup_stale(root: Path, say: Callable[[str], None]) -> None:
@@ -380,7 +389,7 @@ def convert_sessions(
         report.messages.append(msg)
         say(msg)
     if not files:
-        raise ConversionError(
+        raise NoInputError(
             f"no episode files (*.mcap) in {where}; record some with `record-session --out DIR`"
         )
     with _Lock(root):
@@ -605,6 +614,12 @@ def _finish_and_swap(build: _Build) -> None:
         raise
 
 
+def _import_lerobot() -> None:
+    """Import what the writers use of LeRobot now, while the bar says so (~15 s the first
+    time in a process), rather than inside the first episode."""
+    import lerobot.datasets.dataset_metadata  # noqa: F401
+
+
 def _convert_locked(
     files: list[Path],
     where: str,
@@ -616,8 +631,6 @@ def _convert_locked(
 ) -> ConversionReport:
     """The conversion, with the lock held: check the target, select and read each file, write
     its pieces into a temporary dataset, then finalize, verify and swap it into place."""
-    from tqdm import tqdm
-
     cleanup_stale(root, say)
     appending, existing = _open_target(root, config)
     build = _Build(
@@ -631,24 +644,28 @@ def _convert_locked(
     )
     known = {r["sha256"]: r["source_path"] for r in existing}
     seen: dict[str, Path] = {}
-    with quiet_lerobot():
-        try:
-            bar = tqdm(
-                files, desc="converting", unit="episode", disable=not config.progress, leave=False
-            )
-            for path in bar:
-                sel = _select_or_skip(path, config, known, seen, report, say)
-                if sel is not None:
-                    _add_pieces(build, sel, report)
-                    bar.set_postfix(added=len(build.added))
-        except BaseException:
-            build.abandon()
-            raise
-        if build.ds is None:
-            report = _nothing_added(build, where, report, say)
-            report.wall_s = time.perf_counter() - t_start
-            return report
-        _finish_and_swap(build)
+    with Progress(len(files), config.progress) as bar:
+        say = bar.wrap(say)
+        with quiet_lerobot():  # imports datasets (and LeRobot below): the slow start
+            _import_lerobot()
+            bar.phase("converting", restart_clock=True)
+            try:
+                for path in files:
+                    sel = _select_or_skip(path, config, known, seen, report, say)
+                    if sel is not None:
+                        _add_pieces(build, sel, report)
+                    bar.done_file(path, len(build.added))
+            except BaseException:
+                build.abandon()
+                raise
+            if build.ds is None:
+                bar.phase("nothing added")
+                report = _nothing_added(build, where, report, say)
+                report.wall_s = time.perf_counter() - t_start
+                return report
+            bar.phase("finalizing")
+            _finish_and_swap(build)
+            bar.phase("done")
     report.added = build.added
     report.changed = True
     report.total_episodes = build.next_index

@@ -426,6 +426,15 @@ def _controller(msgs: list) -> ControllerArrays:
     )
 
 
+def _tf_time_ns(m) -> int:
+    """Sim time of a /tf message, ns, from its transforms' own stamp (publish_time was sim
+    time before log and publish time changed to the simulation and wall clocks)."""
+    if not m.transforms:
+        return 0
+    ts = m.transforms[0].timestamp
+    return ts.seconds * 1_000_000_000 + ts.nanos
+
+
 def _tf(msgs: list, path: Path) -> TfArrays | None:
     if not msgs:
         return None
@@ -500,6 +509,13 @@ def read_info(
     except Exception as e:  # mcap raises many types; all mean a damaged file
         raise _damaged(path, e) from e
     session = meta.get(METADATA_SESSION, {})
+    teleop_topics = {c.topic for c in file_summary.channels.values()} if file_summary else set()
+    if not session and METADATA_EPISODE not in meta and TOPIC_TICK not in teleop_topics:
+        raise RecordingError(
+            path,
+            "not a teleop recording: no session or episode metadata and no "
+            f"{TOPIC_TICK} channel; convert only files written by record-session",
+        )
     fmt = session.get("recording_format")
     if fmt is not None and fmt not in READABLE_FORMATS:
         raise RecordingError(
@@ -601,7 +617,7 @@ def _messages_by_topic(
             m = MESSAGE_CLASSES[expected]()
             m.ParseFromString(msg.data)
             if msg.topic == TOPIC_TF:
-                by_topic[TOPIC_TF].append((msg.publish_time, m))
+                by_topic[TOPIC_TF].append((_tf_time_ns(m), m))
             elif msg.topic in (TOPIC_TICK, TOPIC_WRENCH):
                 by_topic[msg.topic].append((m, msg.data))
             else:

@@ -34,7 +34,8 @@ examples:
   record-session --input webxr --task pick_place --episodes 5   # a Quest 3: docs/webxr.md
 
 Ctrl-C (SIGINT) or SIGTERM ends the current episode cleanly (outcome "interrupted") and stops;
-a second Ctrl-C stops at once and the unfinished file is recovered at the next start.
+a second Ctrl-C (more than 1 s after the first) stops at once and the unfinished file is
+recovered at the next start.
 Offline, set MENAGERIE_ROOT to a folder holding unitree_g1/ (CI: ../shared/menagerie).
 Exit status: 0 done, 1 runtime failure (robot model, writer, disk), 2 bad arguments or output
 folder, 130 interrupted by SIGINT, 143 by SIGTERM.
@@ -244,15 +245,18 @@ def record_main(argv: list[str] | None = None) -> int:
         return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
     from teleop_data.robot import RobotModelError
 
+    session = RecordSession(config)
     try:
-        result = RecordSession(config).run()
+        result = session.run()
     except (OutputDirError, SessionError, ValueError, NotImplementedError) as e:
         return _fail(prog, str(e), 2)
     except (RecorderError, RobotModelError, OSError) as e:
         return _fail(prog, str(e), 1)
     except KeyboardInterrupt:
+        # e.g. stopped while waiting for the operator (no episode file open yet), or twice
+        code = 143 if session.stop_request == "SIGTERM" else 130
         return _fail(
-            prog, "interrupted; the unfinished episode is recovered at the next start", 130
+            prog, "interrupted; an unfinished episode is recovered at the next start", code
         )
     saved = sum(e.outcome == "save" for e in result.episodes)
     print(
@@ -297,9 +301,9 @@ def recover_main(argv: list[str] | None = None) -> int:
     try:
         with FolderLock(folder):
             manifest = Manifest.rebuild(folder) if args.rebuild_manifest else Manifest.load(folder)
+            results = recover_folder(folder, manifest)  # reconciles the manifest first
             for note in manifest.notes:
                 print(f"manifest: {note}", file=sys.stderr)
-            results = recover_folder(folder, manifest)
             if args.rebuild_manifest:
                 manifest.save()
     except OutputDirError as e:

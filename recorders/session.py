@@ -6,7 +6,8 @@ recorder's queue; episode controls (A save, B discard, X/Y marks) come from the 
 the loop; at the end the file is finished, renamed and entered in ``manifest.json``.
 
 SIGINT/SIGTERM end the current episode cleanly (outcome ``interrupted``) and stop the session; a
-second Ctrl-C aborts at once (the ``.part`` is recovered at the next start).
+second Ctrl-C aborts at once (the ``.part`` is recovered at the next start), except that the same
+signal again within ``SIGNAL_REPEAT_S`` is taken as the same request.
 """
 
 from __future__ import annotations
@@ -49,6 +50,9 @@ if TYPE_CHECKING:  # imported lazily at run time: the loop loads MuJoCo
     from teleop_data.sim import TeleopSim
 
 SAFETY_LOGGER = "teleop_data.safety"
+SIGNAL_REPEAT_S = 1.0
+"""A second identical SIGINT/SIGTERM within this many seconds of the first is the same stop
+request (a process group's signal plus its copy forwarded by ``uv run``), not an abort."""
 
 
 class SessionError(RuntimeError):
@@ -260,9 +264,12 @@ def session_metadata() -> dict[str, str]:
                 "y left, z up); vr_origin = device reference space turned z-up",
                 "joint_order": "teleop_data.robot.ARM_JOINTS (left arm, then right arm)",
                 "arm_order": "[left, right]",
-                "log_time": "epoch ns from a monotonic clock anchored at session start",
-                "publish_time": "source time: sim time for ticks, device time for controller "
-                "frames",
+                "log_time": "the session's simulation clock: epoch ns of the session's "
+                "start + sim time, episodes end to end (plays at simulated speed)",
+                "publish_time": "wall clock when enqueued: epoch ns from a monotonic clock "
+                "anchored at session start",
+                "time_fields": "sim time and device time are in the messages (sim_time, "
+                "device_time, timestamps)",
             }
         ),
         "topics": _json(TOPIC_SCHEMAS),
@@ -304,6 +311,7 @@ class RecordSession:
                 raise SessionError(str(e)) from e
             with FolderLock(out):
                 manifest = Manifest.load(out)
+                manifest.reconcile()  # entries a kill cut off are rebuilt from the files
                 for note in manifest.notes:
                     self.status.message(f"manifest: {note}")
                 if cfg.recover:
@@ -321,14 +329,26 @@ class RecordSession:
         result.stopped_by = self._stop
         return result
 
+    @property
+    def stop_request(self) -> str | None:
+        """Why the session was asked to stop ("SIGINT", "SIGTERM", "low disk space"), if it was."""
+        return self._stop
+
     # ------------------------------------------------------------------ signals
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():
             return
 
+        first: list[tuple[int, float]] = []  # (signal, monotonic s) of the first stop request
+
         def handler(signum, frame) -> None:
+            now = time.monotonic()
             if self._stop is None:
                 self._stop = signal.Signals(signum).name
+                first.append((signum, now))
+            elif first and first[0][0] == signum and now - first[0][1] < SIGNAL_REPEAT_S:
+                # The same request again (uv run forwards SIGTERM to a group that got it too)
+                return
             else:  # asked twice: stop now; the .part is recovered at the next start
                 raise KeyboardInterrupt
 

@@ -6,14 +6,16 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from rec_helpers import cli, cli_env
+from rec_helpers import REPO, cli, cli_env
 
 from recorders.manifest import Manifest
 from recorders.reading import iter_messages, read_metadata
@@ -172,6 +174,55 @@ def test_sigint_finishes_the_file_cleanly(tmp_path: Path) -> None:
     assert read_metadata(final)[schemas.METADATA_SUMMARY]["stopped_by"] == "SIGINT"
 
 
+def _assert_interrupted_cleanly(p: subprocess.Popen, out: Path, stderr: bytes) -> None:
+    assert p.returncode == 143, stderr.decode()[-2000:]
+    assert not list(out.glob("*.part")) and not list(out.glob(".manifest.json.*"))
+    (entry,) = Manifest.load(out).episodes
+    assert entry.outcome == "interrupted" and not entry.recovered
+    assert read_metadata(out / entry.file)[schemas.METADATA_SUMMARY]["stopped_by"] == "SIGTERM"
+
+
+def test_the_same_signal_twice_at_once_is_one_request(tmp_path: Path) -> None:
+    """Issue #14, 4: a group-wide SIGTERM and its forwarded copy arrive together; the second
+    used to abort the episode (exit 130, a .part left) instead of a clean 143."""
+    out = tmp_path / "rec"
+    p = _start(out, "--episodes", "3")
+    try:
+        _run_until(p, 2.0)
+        os.kill(p.pid, signal.SIGTERM)
+        time.sleep(0.05)  # handled one after the other, not merged by the kernel
+        os.kill(p.pid, signal.SIGTERM)
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    _assert_interrupted_cleanly(p, out, stderr)
+
+
+@pytest.mark.skipif(shutil.which("uv") is None, reason="needs uv on PATH")
+def test_sigterm_to_a_uv_run_process_group_exits_143(tmp_path: Path) -> None:
+    """The probe's repro: uv forwards SIGTERM to its child, which also gets the group's."""
+    out = tmp_path / "rec"
+    cmd = ["uv", "run", "--no-sync", "record-session", "--out", str(out), "--episodes", "3"]
+    p = subprocess.Popen(
+        [*cmd, "--status-interval", "0"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=cli_env(),
+        start_new_session=True,
+    )
+    try:
+        _run_until(p, 2.0)
+        os.killpg(p.pid, signal.SIGTERM)
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    _assert_interrupted_cleanly(p, out, stderr)
+
+
 def _record(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(
         [*cli("record_main"), *args],
@@ -288,3 +339,58 @@ def test_recover_session_on_a_clean_folder(tmp_path: Path) -> None:
 def test_manifest_entry_json_is_plain(session_run) -> None:
     data = json.loads((session_run.folder / "manifest.json").read_text())
     assert all(isinstance(e["sha256"], str) and len(e["sha256"]) == 64 for e in data["episodes"])
+
+
+# ----------------------------------------------------------------------------- issue #14, 5
+KILL_AT_MANIFEST_RENAME = """
+import os, sys
+real = os.replace
+def replace(src, dst, *a, **k):
+    if str(dst).endswith("manifest.json"):  # after the temporary file's fsync, before the rename
+        os.kill(os.getpid(), 9)
+    return real(src, dst, *a, **k)
+os.replace = replace
+from recorders.cli import record_main
+sys.exit(record_main(sys.argv[1:]))
+"""
+
+
+def _killed_at_manifest_rename(out: Path) -> None:
+    r = subprocess.run(
+        [sys.executable, "-c", KILL_AT_MANIFEST_RENAME, "--out", str(out), "--episodes", "1"],
+        capture_output=True,
+        env=cli_env(),
+        timeout=180,
+    )
+    assert r.returncode == -signal.SIGKILL, r.stderr.decode()[-2000:]
+    assert (out / "episode_000000.mcap").is_file()
+    assert list(out.glob(".manifest.json.*")), "the killed session left its temporary manifest"
+    assert not Manifest.load(out).episodes
+
+
+def test_a_kill_between_manifest_fsync_and_rename_is_repaired_by_recovery(tmp_path: Path) -> None:
+    """Issue #14, 5: the episode's entry was lost, a .manifest.json.* left, and neither
+    recover-session nor the next session repaired it. The files are the truth."""
+    out = tmp_path / "rec"
+    _killed_at_manifest_rename(out)
+    r = subprocess.run(
+        [*cli("recover_main"), str(out)], capture_output=True, text=True, env=cli_env()
+    )
+    assert r.returncode == 0, r.stderr
+    (entry,) = Manifest.load(out).episodes
+    assert entry.file == "episode_000000.mcap" and entry.outcome == "save" and entry.ticks > 100
+    assert not list(out.glob(".manifest.json.*"))
+    assert "episode_000000.mcap" in r.stdout + r.stderr
+
+
+def test_a_kill_between_manifest_fsync_and_rename_is_repaired_at_the_next_start(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "rec"
+    _killed_at_manifest_rename(out)
+    r = _record("--out", str(out), "--episodes", "1")
+    assert r.returncode == 0, r.stderr
+    entries = Manifest.load(out).episodes
+    assert [e.file for e in entries] == ["episode_000000.mcap", "episode_000001.mcap"]
+    assert all(e.outcome == "save" for e in entries)
+    assert not list(out.glob(".manifest.json.*"))
