@@ -16,7 +16,7 @@ Convert recorded teleoperation sessions (episode_*.mcap files written by record-
 LeRobot v3 dataset with the project's observation/action contract: observation.vr (14),
 observation.state (28), observation.task (6), observation.environment_state (16), action (28:
 joint targets and feed-forward torques as the PD received them, after the safety layer), and the
-privileged extras privileged.wrench (12), privileged.hand_pose (14), privileged.dynamics (8).
+privileged extras privileged.wrench (12), privileged.hand_pose (14), privileged.dynamics (9).
 
 Folders are searched recursively. Saved episodes are converted; discarded ones never; failed
 (timeout, interrupted, marked fail) and recovered ones only with their flag. Each episode is

@@ -102,7 +102,7 @@ class EpisodePieces:
 
 
 def episode_dynamics(rec: EpisodeRecording) -> tuple[np.ndarray, str]:
-    """``privileged.dynamics`` (8,) in :data:`DYNAMICS_PARAMS` order and where it came from:
+    """``privileged.dynamics`` (9,) in :data:`DYNAMICS_PARAMS` order and where it came from:
     ``recorded`` (an episode metadata entry ``dynamics``, a JSON object of those names) or
     ``nominal`` (no randomisation recorded: unit scales, zero latency and noise, the door
     resistance from the layout, the task's object mass; kp/kd scales from the recorded gains)."""
@@ -145,6 +145,7 @@ def episode_dynamics(rec: EpisodeRecording) -> tuple[np.ndarray, str]:
         "encoder_noise_rad": 0.0,
         "door_resistance_n": float(rec.info.layout.get("resistance_n", task.resistance_n())),
         "object_mass_kg": float(task.object_mass_kg()),
+        "damping_scale": 1.0,
     }
     return np.array([values[k] for k in DYNAMICS_PARAMS]), "nominal"
 

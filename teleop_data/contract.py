@@ -21,7 +21,7 @@ Features
     door angular velocity (rad/s); the entries of objects absent from the task are zero.
 Privileged (dataset and critic only, never a policy input)
     ``privileged.wrench`` (12): true external force (3) and torque (3) at each palm, world frame;
-    ``privileged.hand_pose`` (14): true palm poses; ``privileged.dynamics`` (8): the randomised
+    ``privileged.hand_pose`` (14): true palm poses; ``privileged.dynamics`` (9): the randomised
     dynamics parameters (see :data:`DYNAMICS_PARAMS`).
 """
 
@@ -49,8 +49,41 @@ DYNAMICS_PARAMS: tuple[str, ...] = (
     "encoder_noise_rad",
     "door_resistance_n",
     "object_mass_kg",
+    "damping_scale",
 )
+"""Names of ``privileged.dynamics`` in order (scales are dimensionless; latency s, encoder
+noise amplitude rad, door resistance N at the handle, object mass kg). New names are appended so
+existing indices keep their meaning; fill vectors by name through :func:`dynamics_vector`."""
 DYNAMICS_DIM = len(DYNAMICS_PARAMS)
+DYNAMICS_INDEX: dict[str, int] = {name: i for i, name in enumerate(DYNAMICS_PARAMS)}
+"""Name → index into ``privileged.dynamics``."""
+DYNAMICS_NOMINAL: dict[str, float] = {
+    "mass_scale": 1.0,
+    "friction": 1.0,
+    "kp_scale": 1.0,
+    "kd_scale": 1.0,
+    "latency_s": 0.0,
+    "encoder_noise_rad": 0.0,
+    "door_resistance_n": 0.0,
+    "object_mass_kg": 0.0,
+    "damping_scale": 1.0,
+}
+"""Values without randomisation (door resistance and object mass are the task's own)."""
+assert tuple(DYNAMICS_NOMINAL) == DYNAMICS_PARAMS
+
+
+def dynamics_vector(values: dict[str, float] | None = None, **named: float) -> np.ndarray:
+    """``privileged.dynamics`` (DYNAMICS_DIM,) from names: the nominal values, overridden by
+    ``values`` and keyword arguments. Raises ValueError for a name not in DYNAMICS_PARAMS."""
+    merged = dict(DYNAMICS_NOMINAL)
+    for name, v in {**(values or {}), **named}.items():
+        if name not in DYNAMICS_INDEX:
+            raise ValueError(
+                f"unknown dynamics parameter {name!r}; valid: {', '.join(DYNAMICS_PARAMS)}"
+            )
+        merged[name] = float(v)
+    return np.array([merged[k] for k in DYNAMICS_PARAMS])
+
 
 OBS_VR = "observation.vr"
 OBS_STATE = "observation.state"

@@ -25,7 +25,6 @@ from gymnasium import spaces
 
 from teleop_data.contract import (
     ACTION_DIM,
-    DYNAMICS_DIM,
     ENV_STATE_DIM,
     OBS_ENV,
     OBS_STATE,
@@ -38,6 +37,7 @@ from teleop_data.contract import (
     TASK_DIM,
     VR_DIM,
     Observation,
+    dynamics_vector,
     pack_vr,
     split_action,
     validate_task,
@@ -169,12 +169,9 @@ class G1TeleopEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         sim = self.sim
         hp, hq = sim.hand_poses()
-        dyn = np.zeros(DYNAMICS_DIM)
-        dyn[0] = 1.0  # mass scale
-        dyn[1] = 1.0  # friction scale
-        dyn[2] = dyn[3] = 1.0  # kp, kd scales
-        dyn[6] = sim.task.resistance_n()
-        dyn[7] = sim.task.object_mass_kg()
+        dyn = dynamics_vector(
+            door_resistance_n=sim.task.resistance_n(), object_mass_kg=sim.task.object_mass_kg()
+        )
         return {
             PRIV_WRENCH: sim.wrench(),
             PRIV_HAND_POSE: pack_vr(hp, hq),
@@ -185,4 +182,8 @@ class G1TeleopEnv(gym.Env):
         }
 
 
-gym.register(id=ENV_ID, entry_point="teleop_data.env:G1TeleopEnv")
+gym.register(
+    id=ENV_ID,
+    entry_point="teleop_data.env:G1TeleopEnv",
+    vector_entry_point="teleop_data.vec_env:G1TeleopVecEnv",
+)

@@ -16,6 +16,7 @@ import numpy as np
 
 from teleop_data.contract import (
     ACTION,
+    DYNAMICS_DIM,
     OBS_ENV,
     OBS_STATE,
     OBS_TASK,
@@ -91,7 +92,7 @@ def synthetic_episode(rng: np.random.Generator, n: int, task: str) -> dict[str, 
         ACTION: np.concatenate([a_q, tau], 1),
         PRIV_WRENCH: rng.normal(0.0, 1.0, (n, 12)),
         PRIV_HAND_POSE: vr + rng.normal(0.0, 0.002, vr.shape),
-        PRIV_DYNAMICS: np.tile(rng.uniform(0.5, 1.5, 8), (n, 1)),
+        PRIV_DYNAMICS: np.tile(rng.uniform(0.5, 1.5, DYNAMICS_DIM), (n, 1)),
     }
     return {key: v.astype(np.float32) for key, v in out.items()}
 

@@ -1,0 +1,543 @@
+"""The batched training environment: N teleop episodes in one process, stepped together.
+
+:class:`G1TeleopVecEnv` is a ``gymnasium.vector.VectorEnv`` over N slots; slot k runs task
+``tasks[k % len(tasks)]`` and its episodes one after another (autoreset ``SAME_STEP``). Per task
+there is one :class:`~teleop_data.vector.physics.BatchScene` (a ``mujoco.batch.Batch`` on the
+process's cores) that runs the 250 Hz PD and the palm forces of all its slots at once; the
+command gate of the safety layer, the observation, the reward, success and the episode status
+are numpy over the leading N axis.
+
+What stays per episode, in Python, and why: the scripted operator (a generator program per
+episode, reacting to what it sees; its frames then pass the per-arm clutch, the button edges and
+the input gate of the safety layer, the objects of :mod:`teleop_data.vr_input` and
+:mod:`teleop_data.safety`, so that the batched environment runs the very same input code as
+``record-session`` and ``evaluate``). ``docs/benchmarks.md`` measures what that costs.
+
+With randomisation off, slot k's episode with seed s reproduces ``G1TeleopEnv`` with seed s
+given the same actions: the physics and the joint state bit for bit, the torso-frame poses to
+~1e-15 (``tests/teleop_data/test_vec_env.py``). See :mod:`teleop_data.randomization` for the
+per-episode dynamics and ``docs/design.md`` ("Batched environment") for the decisions.
+
+Interface: ``/coord``-agreed, see :class:`G1TeleopVecEnv`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from teleop_data.contract import (
+    ACTION_DIM,
+    DYNAMICS_DIM,
+    DYNAMICS_INDEX,
+    ENV_STATE_DIM,
+    OBS_ENV,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    PRIV_DYNAMICS,
+    PRIV_HAND_POSE,
+    PRIV_WRENCH,
+    STATE_DIM,
+    TASK_DIM,
+    TASKS,
+    VR_DIM,
+    dynamics_vector,
+    validate_task,
+)
+from teleop_data.forces import ForceConfig
+from teleop_data.loop import EVENT_BUTTONS
+from teleop_data.operators import OperatorConfig, ScriptedOperator, make_operator
+from teleop_data.randomization import RandomizationConfig
+from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
+from teleop_data.safety import N_ARM_JOINTS, SafetyConfig, SafetyLayer
+from teleop_data.sim import SceneState
+from teleop_data.tasks import ObjectView, make_task
+from teleop_data.vector.physics import BatchScene
+from teleop_data.vector.scene import TaskReader
+from teleop_data.vr_input import BimanualClutch, ButtonEdges
+
+N_JOINTS = 14
+
+
+def available_cores() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _resolve_tasks(tasks: Sequence[str] | str) -> tuple[str, ...]:
+    if isinstance(tasks, str):
+        tasks = TASKS if tasks == "all" else (tasks,)
+    out = tuple(tasks)
+    if not out:
+        raise ValueError(f"tasks must name at least one task (or 'all'); valid: {', '.join(TASKS)}")
+    for t in out:
+        if not isinstance(t, str):
+            raise ValueError(f"tasks must be task names, got {t!r}; valid: {', '.join(TASKS)}")
+        validate_task(t)
+    return out
+
+
+@dataclass
+class _Slot:
+    """The per-episode input side of one slot (see the module docstring)."""
+
+    operator: ScriptedOperator
+    clutch: BimanualClutch
+    buttons: ButtonEdges
+    safety: SafetyLayer
+    frame_time: float | None = None
+
+
+class G1TeleopVecEnv(VectorEnv):
+    """N G1 teleoperation episodes under scripted operators, batched.
+
+    Args (keyword-only):
+        num_envs: N ≥ 1.
+        tasks: a task name, ``"all"`` or a list; slot k runs ``tasks[k % len(tasks)]``.
+            (``task`` is accepted as an alias, as ``gymnasium.make_vec(..., task=...)``.)
+        force: palm force, a magnitude in N or a :class:`ForceConfig` (as ``G1TeleopEnv``).
+        randomization: per-episode dynamics ranges; None or the default: all nominal.
+        operator: the scripted operators' settings.
+        nthread: threads of each task's batch; default: the cores the process may use.
+
+    ``reset(seed)``: slot k's first episode uses seed ``seed + k``; later episodes draw their
+    seeds from the environment's generator (reproducible from ``seed``). ``options={"alpha":
+    (N,)}`` sets every slot's force-curriculum level for the episodes this reset starts.
+
+    ``step(actions (N, 28))`` → obs, reward (N,), terminated (N,), truncated (N,), info. Where an
+    episode ended, obs row k is the next episode's first observation and ``info["final_obs"]``,
+    ``info["final_info"]`` (same keys as ``info``) hold the ended one's last; ``info["_final"]``
+    (N,) marks them. terminated: the operator ended the episode (save/discard); truncated: the
+    task's time ran out first. reward: minus the mean tracking error (m) of the engaged hands,
+    0 when none is engaged.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        *,
+        num_envs: int,
+        tasks: Sequence[str] | str = "pick_place",
+        force: float | ForceConfig = 0.0,
+        randomization: RandomizationConfig | None = None,
+        operator: OperatorConfig | None = None,
+        nthread: int | None = None,
+        task: str | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if render_mode is not None:
+            raise ValueError(
+                f"G1TeleopVecEnv does not render: render_mode must be None, got {render_mode!r}"
+            )
+        if task is not None:
+            tasks = task
+        self.tasks = _resolve_tasks(tasks)
+        if isinstance(force, ForceConfig):
+            fc = force
+        else:
+            try:
+                fc = ForceConfig(magnitude_n=float(force))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"force must be a magnitude in N or a ForceConfig: {e}") from None
+        if randomization is not None and not isinstance(randomization, RandomizationConfig):
+            raise ValueError(
+                "randomization must be a RandomizationConfig or None, "
+                f"got {type(randomization).__name__}"
+            )
+        if nthread is None:
+            nthread = available_cores()
+        if isinstance(nthread, bool) or not isinstance(nthread, int | np.integer) or nthread < 1:
+            raise ValueError(
+                f"nthread must be an integer >= 1 (or None: all cores), got {nthread!r}"
+            )
+        self.num_envs = n = int(num_envs)
+        self.force_config = fc
+        self.randomization = randomization or RandomizationConfig()
+        self.operator_config = operator
+        self.nthread = int(nthread)
+
+        self.slot_task = np.array([TASKS.index(self.tasks[k % len(self.tasks)]) for k in range(n)])
+        self._groups: list[tuple[str, np.ndarray, BatchScene, TaskReader]] = []
+        self._group_of = np.zeros(n, dtype=np.int64)
+        self._row_of = np.zeros(n, dtype=np.int64)
+        for gi, name in enumerate(dict.fromkeys(self.tasks)):
+            slots = np.flatnonzero(self.slot_task == TASKS.index(name))
+            scene = BatchScene(name, len(slots), self.nthread, fc, self.randomization)
+            self._groups.append((name, slots, scene, TaskReader(scene)))
+            self._group_of[slots] = gi
+            self._row_of[slots] = np.arange(len(slots))
+        ix = self._groups[0][2].index
+        self._q_lo = ix.q_lower
+        self._q_hi = ix.q_upper
+        self._max_duration = np.array([make_task(TASKS[i]).max_duration_s for i in self.slot_task])
+        self._hold_ticks = np.array(
+            [make_task(TASKS[i]).success_hold_ticks for i in self.slot_task]
+        )
+        self._one_hot = np.eye(len(TASKS))[self.slot_task]
+        self._safety_config = SafetyConfig()
+        sc = self._safety_config
+        self._cmd_lo = np.concatenate([self._q_lo + sc.joint_margin, -TORQUE_LIMITS])
+        self._cmd_hi = np.concatenate([self._q_hi - sc.joint_margin, TORQUE_LIMITS])
+        self._cmd_step = np.concatenate(
+            [np.full(N_JOINTS, sc.max_step_rad), np.full(N_JOINTS, np.inf)]
+        )
+        self._slots: list[_Slot] = [self._make_slot(TASKS[i]) for i in self.slot_task]
+        self._spaces()
+        self._alloc()
+        self._rng = np.random.default_rng()
+        self._noise_rng = np.random.default_rng()
+        self._next_alpha = np.full(n, np.nan)
+        self._ready = False
+
+    # ------------------------------------------------------------------ construction
+    def _make_slot(self, task: str) -> _Slot:
+        ix = self._groups[0][2].index
+        return _Slot(
+            operator=make_operator(task, self.operator_config),
+            clutch=BimanualClutch(),
+            buttons=ButtonEdges(),
+            safety=SafetyLayer(self._safety_config, ix.q_lower, ix.q_upper, TORQUE_LIMITS),
+        )
+
+    def _spaces(self) -> None:
+        box = lambda k: spaces.Box(-np.inf, np.inf, (k,), np.float32)  # noqa: E731
+        self.single_observation_space = spaces.Dict(
+            {
+                OBS_VR: box(VR_DIM),
+                OBS_STATE: box(STATE_DIM),
+                OBS_TASK: box(TASK_DIM),
+                OBS_ENV: box(ENV_STATE_DIM),
+            }
+        )
+        low = np.concatenate([self._q_lo, -TORQUE_LIMITS]).astype(np.float32)
+        high = np.concatenate([self._q_hi, TORQUE_LIMITS]).astype(np.float32)
+        self.single_action_space = spaces.Box(low, high, (ACTION_DIM,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+    def _alloc(self) -> None:
+        n = self.num_envs
+        self._hand_pos = np.zeros((n, 2, 3))
+        self._hand_quat = np.zeros((n, 2, 4))
+        self._env_state = np.zeros((n, ENV_STATE_DIM))
+        self._q = np.zeros((n, N_JOINTS))
+        self._qd = np.zeros((n, N_JOINTS))
+        self._target_pos = np.zeros((n, 2, 3))
+        self._target_quat = np.zeros((n, 2, 4))
+        self._ok = np.zeros((n, 2), dtype=bool)
+        self._engaged = np.zeros((n, 2), dtype=bool)
+        self._grippers = np.zeros((n, 2))
+        self._events: list[list[str]] = [[] for _ in range(n)]
+        self._last_cmd = np.zeros((n, 2 * N_JOINTS))
+        self._success = np.zeros(n, dtype=bool)
+        self._streak = np.zeros(n, dtype=np.int64)
+        self._outcome: list[str | None] = [None] * n
+        self._t = np.zeros(n)
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._episode_seed = np.zeros(n, dtype=np.int64)
+        self._noise_amp = np.zeros(n)
+        self._dynamics = np.tile(dynamics_vector(), (n, 1))
+        self._wrench = np.zeros((n, 12))
+
+    # ------------------------------------------------------------------ curriculum
+    def set_alpha(self, alpha: np.ndarray | float) -> None:
+        """Set each slot's force-curriculum level α ∈ [0, 1] (scalar or (N,)) for its NEXT
+        episode: each palm force axis is then uniform in ±α·F_max (``forces.py``'s α mode)."""
+        a = np.broadcast_to(np.asarray(alpha, dtype=float), (self.num_envs,)).copy()
+        bad = ~np.isfinite(a) | (a < 0.0) | (a > 1.0)
+        if bad.any():
+            raise ValueError(
+                f"alpha must be in [0, 1]; got {a[bad].tolist()} "
+                f"at slots {np.flatnonzero(bad).tolist()}"
+            )
+        self._next_alpha = a
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            seeds = [int(seed) + k for k in range(self.num_envs)]
+        else:
+            seeds = [int(s) for s in self._rng.integers(2**31, size=self.num_envs)]
+        # Encoder noise has a generator of its own, so that it never shifts the episode seeds.
+        self._noise_rng = np.random.default_rng(self._rng.integers(2**63))
+        options = dict(options or {})
+        if "alpha" in options:
+            self.set_alpha(options.pop("alpha"))
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['alpha']")
+        self._reset_slots(np.arange(self.num_envs), seeds)
+        self._ready = True
+        obs = self._observe()
+        info = self._info(
+            np.zeros((self.num_envs, 2), dtype=bool), np.zeros((self.num_envs, N_JOINTS))
+        )
+        return obs, info
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if not self._ready:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions, dtype=float)
+        if a.shape != (self.num_envs, ACTION_DIM):
+            raise ValueError(
+                f"actions must have shape ({self.num_envs}, {ACTION_DIM}), got {a.shape}"
+            )
+        q_t, tau_ff, held = self._filter_command(a, ~self._ok)
+        engaged, target_pos = self._engaged.copy(), self._target_pos.copy()
+        tau = np.zeros((self.num_envs, N_JOINTS))
+        for _, slots, scene, reader in self._groups:
+            rows_tau = scene.step(q_t[slots], tau_ff[slots], self._grippers[slots])
+            tau[slots] = rows_tau
+            self._wrench[slots, 0:3] = scene.forces[:, 0]
+            self._wrench[slots, 6:9] = scene.forces[:, 1]
+            reader.read(self, slots)
+            self._update_success(slots, reader.success())
+        self._t += CONTROL_DT
+        self._elapsed += 1
+        self._apply_events()
+        err = np.linalg.norm(target_pos - self._hand_pos, axis=2)
+        count = engaged.sum(axis=1)
+        reward = np.where(count > 0, -(err * engaged).sum(axis=1) / np.maximum(count, 1), 0.0)
+        terminated = np.array([o is not None for o in self._outcome])
+        truncated = ~terminated & (self._t >= self._max_duration - 1e-9)
+        obs = self._observe()
+        info = self._info(held, tau)
+        done = terminated | truncated
+        if done.any():
+            obs, info = self._autoreset(done, obs, info)
+        return obs, reward, terminated, truncated, info
+
+    def close(self, **kwargs: Any) -> None:
+        self._ready = False
+
+    # ------------------------------------------------------------------ episodes
+    def _reset_slots(self, slots: np.ndarray, seeds: list[int]) -> None:
+        alphas = self._next_alpha[slots]
+        for gi, (_, gslots, scene, reader) in enumerate(self._groups):
+            sel = self._group_of[slots] == gi
+            if not sel.any():
+                continue
+            these = slots[sel]
+            s_seeds = [seeds[i] for i in np.flatnonzero(sel)]
+            rows = self._row_of[these]
+            prngs = [np.random.default_rng((s, 0x52414E44)) for s in s_seeds]
+            rngs = scene.reset_rows(rows, s_seeds, alphas[sel], prngs)
+            reader.read(self, gslots)
+            for slot, row, seed, rng in zip(
+                these.tolist(), rows.tolist(), s_seeds, rngs, strict=True
+            ):
+                self._reset_episode(slot, row, seed, rng, scene)
+
+    def _reset_episode(
+        self, slot: int, row: int, seed: int, rng: np.random.Generator, scene: BatchScene
+    ) -> None:
+        """TeleopLoop.reset for one slot (same order of generator draws)."""
+        s = self._slots[slot]
+        q = self._q[slot]
+        pos, quat = self._hand_pos[slot], self._hand_quat[slot]
+        s.clutch.reset(pos, quat)
+        s.buttons.reset()
+        s.safety.reset(q, pos, quat, 0.0)
+        s.frame_time = None
+        self._last_cmd[slot, :N_JOINTS] = np.minimum(
+            np.maximum(q, self._cmd_lo[:N_JOINTS]), self._cmd_hi[:N_JOINTS]
+        )
+        self._last_cmd[slot, N_JOINTS:] = 0.0
+        self._grippers[slot] = 0.0
+        self._success[slot] = False
+        self._streak[slot] = 0
+        self._outcome[slot] = None
+        self._events[slot] = []
+        self._t[slot] = 0.0
+        self._elapsed[slot] = 0
+        self._episode_seed[slot] = seed
+        s.operator.reset(self._scene_state(slot), np.random.default_rng(rng.integers(2**63)))
+        p = scene.params[row]
+        self._noise_amp[slot] = p.encoder_noise_rad
+        self._dynamics[slot] = dynamics_vector(
+            mass_scale=p.mass_scale,
+            friction=p.friction,
+            kp_scale=p.kp_scale,
+            kd_scale=p.kd_scale,
+            damping_scale=p.damping_scale,
+            latency_s=p.latency_substeps * scene.h,
+            encoder_noise_rad=p.encoder_noise_rad,
+            door_resistance_n=scene.resistance[row],
+            object_mass_kg=scene.object_mass[row],
+        )
+
+    def _autoreset(
+        self, done: np.ndarray, obs: dict[str, np.ndarray], info: dict[str, Any]
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        slots = np.flatnonzero(done)
+        final_obs = {k: v.copy() for k, v in obs.items()}
+        final_info = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in info.items()}
+        seeds = [int(x) for x in self._rng.integers(2**31, size=slots.size)]
+        self._reset_slots(slots, seeds)
+        new_obs = self._observe(slots)
+        new_info = self._info(info["held_arms"], info["tau"])
+        for k in obs:
+            obs[k][slots] = new_obs[k][slots]
+        for k, v in new_info.items():
+            if isinstance(v, np.ndarray) and v.shape[:1] == (self.num_envs,):
+                info[k][slots] = v[slots]
+        info["final_obs"] = final_obs
+        info["final_info"] = final_info
+        info["_final"] = done.copy()
+        return obs, info
+
+    # ------------------------------------------------------------------ per tick
+    def _filter_command(
+        self, a: np.ndarray, hold: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SafetyLayer.filter_command over N: holds, joint range, rate bound, τ_ff limit."""
+        last = self._last_cmd
+        cmd = a
+        finite = np.isfinite(cmd)
+        held = hold.copy()
+        if not finite.all():
+            arm_ok = finite.reshape(-1, 2, 2, N_ARM_JOINTS).all(axis=(1, 3))
+            held |= ~arm_ok
+            cmd = np.where(finite, cmd, last)
+        lo = np.maximum(self._cmd_lo, last - self._cmd_step)
+        hi = np.minimum(self._cmd_hi, last + self._cmd_step)
+        out = np.minimum(np.maximum(cmd, lo), hi)
+        if held.any():
+            mask = np.tile(np.repeat(held, N_ARM_JOINTS, axis=1), (1, 2))
+            out = np.where(mask, last, out)
+        self._last_cmd = out
+        return out[:, :N_JOINTS], out[:, N_JOINTS:], held
+
+    def _update_success(self, slots: np.ndarray, now: np.ndarray) -> None:
+        streak = np.where(now, self._streak[slots] + 1, 0)
+        self._streak[slots] = streak
+        self._success[slots] |= streak >= self._hold_ticks[slots]
+
+    def _apply_events(self) -> None:
+        for k, events in enumerate(self._events):
+            for e in events:
+                if e in ("save", "discard") and self._outcome[k] is None:
+                    self._outcome[k] = e
+
+    def _scene_state(self, slot: int) -> SceneState:
+        g = self._groups[self._group_of[slot]]
+        return g[3].scene_state(self, slot, int(self._row_of[slot]))
+
+    def _observe(self, slots: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """TeleopLoop.observe for ``slots`` (default all): the operator's frames through clutch,
+        buttons and the input gate (per slot), then every slot's observation (batched)."""
+        todo = range(self.num_envs) if slots is None else slots.tolist()
+        for k in todo:
+            s = self._slots[k]
+            t = float(self._t[k])
+            scene = self._scene_state(k)
+            frames = s.operator.poll(t, scene)
+            events: list[str] = []
+            if frames:
+                for f in frames:
+                    for b in s.buttons.update(f):
+                        if b in EVENT_BUTTONS:
+                            events.append(EVENT_BUTTONS[b])
+                newest = frames[-1]
+                states = s.clutch.update(newest, scene.hand_pos, scene.hand_quat)
+                s.frame_time = newest.device_time
+                for arm, st in enumerate(states):
+                    if st.just_engaged:
+                        s.safety.rebase(arm, st.target_pos, st.target_quat)
+                self._grippers[k] = s.clutch.grippers()
+            self._events[k] = events
+            self._engaged[k] = s.clutch.engaged()
+            pos, quat = s.clutch.targets()
+            v = s.safety.check_input(t, s.frame_time, pos, quat)
+            self._target_pos[k] = v.target_pos
+            self._target_quat[k] = v.target_quat
+            self._ok[k] = v.ok
+        q = self._q
+        if self._noise_amp.any():
+            q = q + self._noise_rng.uniform(-1.0, 1.0, q.shape) * self._noise_amp[:, None]
+        vr = np.concatenate(
+            [
+                self._target_pos[:, 0],
+                self._target_quat[:, 0],
+                self._target_pos[:, 1],
+                self._target_quat[:, 1],
+            ],
+            axis=1,
+        )
+        task = np.concatenate(
+            [
+                self._one_hot,
+                np.clip(self._grippers, 0.0, 1.0),
+                self._engaged.any(axis=1, keepdims=True),
+            ],
+            axis=1,
+        )
+        return {
+            OBS_VR: vr.astype(np.float32),
+            OBS_STATE: np.concatenate([q, self._qd], axis=1).astype(np.float32),
+            OBS_TASK: task.astype(np.float32),
+            OBS_ENV: self._env_state.astype(np.float32),
+        }
+
+    def _info(self, held: np.ndarray, tau: np.ndarray) -> dict[str, Any]:
+        hp = np.concatenate(
+            [
+                self._hand_pos[:, 0],
+                self._hand_quat[:, 0],
+                self._hand_pos[:, 1],
+                self._hand_quat[:, 1],
+            ],
+            axis=1,
+        )
+        tp = np.concatenate(
+            [
+                self._target_pos[:, 0],
+                self._target_quat[:, 0],
+                self._target_pos[:, 1],
+                self._target_quat[:, 1],
+            ],
+            axis=1,
+        )
+        alpha = np.zeros(self.num_envs)
+        for _, slots, scene, _ in self._groups:
+            alpha[slots] = scene.alpha
+        return {
+            PRIV_WRENCH: self._wrench.copy(),
+            PRIV_HAND_POSE: hp,
+            PRIV_DYNAMICS: self._dynamics.copy(),
+            "active": self._engaged & self._ok,
+            "success": self._success.copy(),
+            "target_pose": tp,
+            "q": self._q.copy(),
+            "qd": self._qd.copy(),
+            "tau": np.asarray(tau, dtype=float).copy(),
+            "held": held.any(axis=1),
+            "held_arms": held.copy(),
+            "alpha": alpha,
+            "t": self._t.copy(),
+            "time_left_s": np.maximum(self._max_duration - self._t, 0.0),
+            "episode_seed": self._episode_seed.copy(),
+            "task_index": self.slot_task.astype(np.int64),
+            "elapsed_steps": self._elapsed.copy(),
+        }
+
+
+__all__ = ["DYNAMICS_DIM", "DYNAMICS_INDEX", "G1TeleopVecEnv", "ObjectView", "available_cores"]

@@ -1,0 +1,1 @@
+"""Pieces of the batched environment (:mod:`teleop_data.vec_env`)."""

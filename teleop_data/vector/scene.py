@@ -1,0 +1,120 @@
+"""What the batched environment reads from a task's batch each tick, over its rows: joint state,
+torso-frame palm and object poses, ``observation.environment_state``, the task's success
+condition; and, per slot, the :class:`~teleop_data.sim.SceneState` its operator sees.
+
+Each reader mirrors the single-episode code it replaces (``TeleopSim.hand_poses``,
+``Task.environment_state`` / ``view`` / ``success``), tested against it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from teleop_data.sim import SceneState
+from teleop_data.tasks import ObjectView
+from teleop_data.tasks import bimanual_insert as bi
+from teleop_data.tasks import door as dr
+from teleop_data.tasks import pick_place as pp
+from teleop_data.vector.physics import BatchScene
+from teleop_data.vector.spatial import mat2quat, quat2mat
+
+if TYPE_CHECKING:
+    from teleop_data.vec_env import G1TeleopVecEnv
+
+_COS_TILT = float(np.cos(pp.MAX_TILT_RAD))
+_COS_YAW = float(np.cos(bi.MAX_YAW_RAD))
+
+
+class TaskReader:
+    """Readers for one :class:`BatchScene`."""
+
+    def __init__(self, scene: BatchScene) -> None:
+        self.scene = scene
+        m = scene.model
+        self.task = scene.task_name
+        self._free = {"pick_place": "box_free", "bimanual_insert": "rod_free"}.get(self.task)
+        if self._free:
+            j = m.joint(self._free).id
+            self._qadr = int(m.jnt_qposadr[j])
+            self._vadr = int(m.jnt_dofadr[j])
+        if self.task == "door":
+            j = m.joint("door_hinge").id
+            self._qadr = int(m.jnt_qposadr[j])
+            self._vadr = int(m.jnt_dofadr[j])
+        self._obj_pos = np.zeros((scene.n, 3))
+        self._obj_quat = np.zeros((scene.n, 4))
+
+    # ------------------------------------------------------------------ per tick
+    def read(self, env: G1TeleopVecEnv, slots: np.ndarray) -> None:
+        """Fill the env's per-slot arrays for this group's ``slots`` from the batch."""
+        sc, ix = self.scene, self.scene.index
+        self._rt, self._tp = sc.torso_rt, sc.torso_pos
+        q, qd = sc.joint_state()
+        env._q[slots] = q
+        env._qd[slots] = qd
+        site_pos = sc.site_xpos[:, ix.palm_sites]  # (n, 2, 3)
+        site_mat = sc.site_xmat[:, ix.palm_sites].reshape(-1, 2, 3, 3)
+        env._hand_pos[slots] = (site_pos - self._tp) @ self._rt.T
+        env._hand_quat[slots] = mat2quat(self._rt @ site_mat)
+        out = np.zeros((sc.n, 16))
+        if self._free:
+            p = sc.qpos[:, self._qadr : self._qadr + 3]
+            qw = sc.qpos[:, self._qadr + 3 : self._qadr + 7]
+            tp = (p - self._tp) @ self._rt.T
+            tq = mat2quat(self._rt @ quat2mat(qw))
+            self._obj_pos, self._obj_quat = tp, tq
+            a = 0 if self.task == "pick_place" else 7
+            out[:, a : a + 3] = tp
+            out[:, a + 3 : a + 7] = tq
+        else:
+            out[:, 14] = sc.qpos[:, self._qadr]
+            out[:, 15] = sc.qvel[:, self._vadr]
+        env._env_state[slots] = out
+
+    def success(self) -> np.ndarray:
+        """(n,) bool: the task's instantaneous success condition on the true state."""
+        sc = self.scene
+        if self.task == "door":
+            return sc.qpos[:, self._qadr] >= dr.OPEN_ANGLE_RAD
+        p = sc.qpos[:, self._qadr : self._qadr + 3]
+        q = sc.qpos[:, self._qadr + 3 : self._qadr + 7]
+        w, x, y, z = q.T
+        if self.task == "pick_place":
+            target = np.stack([s["target_xy"] for s in sc.task_state])
+            in_region = np.linalg.norm(p[:, :2] - target, axis=1) <= pp.TARGET_RADIUS
+            on_table = np.abs(p[:, 2] - (pp.TABLE_TOP_Z + pp.BOX_HALF[2])) < 0.01
+            upright = (1 - 2 * (x * x + y * y)) >= _COS_TILT
+            v = sc.qvel[:, self._vadr : self._vadr + 3]
+            at_rest = np.linalg.norm(v, axis=1) < 0.05
+            return in_region & on_table & upright & at_rest & ~sc.box_touched()
+        slot = np.stack([s["slot_xy"] for s in sc.task_state])
+        axis_y = 1 - 2 * (x * x + z * z)  # R[1, 1]: the rod's long axis is its body y
+        aligned = np.abs(axis_y) >= _COS_YAW
+        inside_x = np.abs(p[:, 0] - slot[:, 0]) < bi.SLOT_HALF_WIDTH
+        centred_y = np.abs(p[:, 1] - slot[:, 1]) < bi.SLOT_HALF_LENGTH
+        low = p[:, 2] < bi.SLOT_WALL_TOP_Z - bi.ROD_RADIUS
+        return aligned & inside_x & centred_y & low
+
+    # ------------------------------------------------------------------ per slot
+    def scene_state(self, env: G1TeleopVecEnv, slot: int, row: int) -> SceneState:
+        """The operator's view of slot ``slot`` (row ``row`` of this batch) now."""
+        sc = self.scene
+        static = sc.static_views[row]
+        poses = dict(static["poses"])
+        scalars = dict(static["scalars"])
+        if self.task == "door":
+            scalars["door_angle"] = float(sc.qpos[row, self._qadr])
+        else:
+            name = "box" if self.task == "pick_place" else "rod"
+            poses[name] = (self._obj_pos[row].copy(), self._obj_quat[row].copy())
+        return SceneState(
+            t=float(env._t[slot]),
+            hand_pos=env._hand_pos[slot].copy(),
+            hand_quat=env._hand_quat[slot].copy(),
+            objects=ObjectView(poses=poses, scalars=scalars),
+        )
+
+
+__all__ = ["TaskReader"]

@@ -1,0 +1,56 @@
+"""Rotations over a leading batch axis, as MuJoCo's ``mju_quat2Mat`` / ``mju_mat2Quat`` compute
+them one at a time (the batched environment's readers; tested against MuJoCo's functions)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def quat2mat(q: np.ndarray) -> np.ndarray:
+    """(..., 4) wxyz unit quaternions → (..., 3, 3) rotation matrices."""
+    w, x, y, z = (q[..., i] for i in range(4))
+    q00, q01, q02, q03 = w * w, w * x, w * y, w * z
+    q11, q12, q13 = x * x, x * y, x * z
+    q22, q23, q33 = y * y, y * z, z * z
+    out = np.empty((*q.shape[:-1], 3, 3))
+    out[..., 0, 0] = q00 + q11 - q22 - q33
+    out[..., 1, 1] = q00 - q11 + q22 - q33
+    out[..., 2, 2] = q00 - q11 - q22 + q33
+    out[..., 0, 1] = 2 * (q12 - q03)
+    out[..., 0, 2] = 2 * (q13 + q02)
+    out[..., 1, 0] = 2 * (q12 + q03)
+    out[..., 1, 2] = 2 * (q23 - q01)
+    out[..., 2, 0] = 2 * (q13 - q02)
+    out[..., 2, 1] = 2 * (q23 + q01)
+    ident = (w == 1.0) & (x == 0.0) & (y == 0.0) & (z == 0.0)
+    if ident.any():
+        out[ident] = np.eye(3)
+    return out
+
+
+def mat2quat(m: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices → (..., 4) unit wxyz quaternions (largest-component
+    branch, then normalised, as ``mju_mat2Quat``)."""
+    a = m.reshape(*m.shape[:-2], 9)
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = (a[..., i] for i in range(9))
+    q = np.empty((*m.shape[:-2], 4))
+    tr = m0 + m4 + m8
+    b0 = tr > 0
+    b1 = ~b0 & (m0 > m4) & (m0 > m8)
+    b2 = ~b0 & ~b1 & (m4 > m8)
+    b3 = ~b0 & ~b1 & ~b2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s0 = 0.5 * np.sqrt(1 + tr)
+        s1 = 0.5 * np.sqrt(1 + m0 - m4 - m8)
+        s2 = 0.5 * np.sqrt(1 - m0 + m4 - m8)
+        s3 = 0.5 * np.sqrt(1 - m0 - m4 + m8)
+        cand = (
+            (s0, 0.25 * (m7 - m5) / s0, 0.25 * (m2 - m6) / s0, 0.25 * (m3 - m1) / s0),
+            (0.25 * (m7 - m5) / s1, s1, 0.25 * (m1 + m3) / s1, 0.25 * (m2 + m6) / s1),
+            (0.25 * (m2 - m6) / s2, 0.25 * (m1 + m3) / s2, s2, 0.25 * (m5 + m7) / s2),
+            (0.25 * (m3 - m1) / s3, 0.25 * (m2 + m6) / s3, 0.25 * (m5 + m7) / s3, s3),
+        )
+    for i in range(4):
+        q[..., i] = np.select([b0, b1, b2, b3], [c[i] for c in cand])
+    n = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)
+    return q / n[..., None]
