@@ -160,6 +160,9 @@ class BatchScene:
         self.kp = np.tile(self.kp0, (n, 1))
         self.kd = np.tile(self.kd0, (n, 1))
         self.latency = np.zeros(n, dtype=np.int64)
+        # The command of the previous tick (start, rate, feed-forward), for rows a whole
+        # control period late.
+        self._late = (np.tile(HOME_Q, (n, 1)), np.zeros((n, 14)), np.zeros((n, 14)))
         self.prev_target = np.tile(HOME_Q, (n, 1))
         self.t = np.zeros(n)
         self.params: list[EpisodeParams] = [EpisodeParams() for _ in range(n)]
@@ -274,6 +277,7 @@ class BatchScene:
         self.kp[r] = self.kp0 * p.kp_scale
         self.kd[r] = self.kd0 * p.kd_scale
         self.latency[r] = p.latency_substeps
+        self._late[0][r], self._late[1][r], self._late[2][r] = HOME_Q, 0.0, 0.0
         if not self._randomized:
             return
         nom, rd, ix = self._nominal, self._rand, self.index
@@ -314,17 +318,24 @@ class BatchScene:
         self.ctrl[:, ix.fingers.ravel()] = np.repeat(opening, 2, axis=1)
         forces_on = bool(self._forces_on.any())
         any_delay = bool(self.latency.any())
+        start = self.prev_target
+        full = np.flatnonzero(self.latency >= self.substeps)
+        if full.size:
+            # A whole period late: last tick's command starts now, this one waits a tick.
+            self._write_command(full, *(x[full] for x in self._late))
+            for x, v in zip(self._late, (start, rate, ff), strict=True):
+                x[full] = v[full]
         acc = np.zeros((self.n, self.model.nv))
         for s in range(self.substeps):
             # The command reaches row r's motors at substep latency[r] (0: at once); until
             # then that row's previous command keeps ramping.
             if not any_delay:
                 if s == 0:
-                    self._write_command(slice(None), rate, ff)
+                    self._write_command(slice(None), start, rate, ff)
             else:
                 now = np.flatnonzero(self.latency == s)
                 if now.size:
-                    self._write_command(now, rate[now], ff[now])
+                    self._write_command(now, start[now], rate[now], ff[now])
             if forces_on:
                 self._apply_forces(self.t + s * self.h)
             last = s == self.substeps - 1
@@ -334,9 +345,10 @@ class BatchScene:
         self.t += CONTROL_DT
         return acc[:, ix.dof] / self.substeps
 
-    def _write_command(self, rows, rate: np.ndarray, ff: np.ndarray) -> None:
+    def _write_command(self, rows, prev: np.ndarray, rate: np.ndarray, ff: np.ndarray) -> None:
+        """The PD command of ``rows``: ramp from ``prev`` (rad) at ``rate`` (rad/s), motor
+        feed-forward ``ff`` (N·m, τ_ff + Kd·rate)."""
         ix = self.index
-        prev = self.prev_target[rows]
         a = self.act
         a_rows = a[rows]
         a_rows[:, ix.act_state] = prev

@@ -12,6 +12,7 @@ import pytest
 import teleop_data.env  # noqa: F401  (registers G1Teleop-v0 and its vector entry point)
 from teleop_data.contract import (
     DYNAMICS_DIM,
+    DYNAMICS_INDEX,
     FEATURE_DIMS,
     OBS_STATE,
     PRIV_DYNAMICS,
@@ -22,6 +23,7 @@ from teleop_data.contract import (
 from teleop_data.controllers import make_controller
 from teleop_data.env import ENV_ID, G1TeleopEnv
 from teleop_data.forces import ForceConfig
+from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import GRIPPER_OPEN_M
 from teleop_data.tasks.pick_place import PickPlace
 from teleop_data.vec_env import G1TeleopVecEnv
@@ -221,3 +223,113 @@ def test_gripper_opening_matches_the_command():
     venv.reset(seed=1)
     scene = venv._groups[0][2]
     assert np.allclose(scene.ctrl[0, scene.index.fingers.ravel()], GRIPPER_OPEN_M)
+
+
+# ------------------------------------------------------------------------------ randomisation
+def _dyn(info, name):
+    return info[PRIV_DYNAMICS][:, DYNAMICS_INDEX[name]]
+
+
+def test_randomised_values_lie_in_range_and_are_what_the_physics_uses():
+    cfg = RandomizationConfig.paper()
+    venv = G1TeleopVecEnv(num_envs=6, tasks="all", randomization=cfg, nthread=1)
+    obs, info = venv.reset(seed=2)
+    for name, (lo, hi) in (
+        ("mass_scale", cfg.mass_scale),
+        ("friction", cfg.friction),
+        ("kp_scale", cfg.kp_scale),
+        ("kd_scale", cfg.kd_scale),
+        ("damping_scale", cfg.damping_scale),
+        ("latency_s", cfg.latency_s),
+        ("encoder_noise_rad", cfg.encoder_noise_rad),
+    ):
+        v = _dyn(info, name)
+        assert ((v >= lo) & (v <= hi)).all(), (name, v)
+        if name != "latency_s":
+            assert np.unique(v).size == v.size, (name, v)  # drawn per episode
+    for _, slots, scene, _ in venv._groups:
+        m, ix = scene.model, scene.index
+        mass = scene.batch.expanded("body_mass")
+        fr = scene.batch.expanded("geom_friction")
+        damp = scene.batch.expanded("dof_damping")
+        gain = scene.batch.expanded("actuator_gainprm")
+        bias = scene.batch.expanded("actuator_biasprm")
+        robot = scene._robot_bodies
+        for row, slot in enumerate(slots.tolist()):
+            d = info[PRIV_DYNAMICS][slot]
+            np.testing.assert_allclose(
+                mass[row, robot], m.body_mass[robot] * d[DYNAMICS_INDEX["mass_scale"]], rtol=1e-12
+            )
+            np.testing.assert_allclose(
+                fr[row, :, 0], m.geom_friction[:, 0] * d[DYNAMICS_INDEX["friction"]], rtol=1e-12
+            )
+            np.testing.assert_allclose(
+                damp[row], m.dof_damping * d[DYNAMICS_INDEX["damping_scale"]], rtol=1e-12
+            )
+            kp = m.actuator_gainprm[ix.act_pd, 0] * d[DYNAMICS_INDEX["kp_scale"]]
+            kd = -m.actuator_biasprm[ix.act_pd, 2] * d[DYNAMICS_INDEX["kd_scale"]]
+            np.testing.assert_allclose(gain[row, ix.act_pd, 0], kp, rtol=1e-12)
+            np.testing.assert_allclose(-bias[row, ix.act_pd, 1], kp, rtol=1e-12)
+            np.testing.assert_allclose(-bias[row, ix.act_pd, 2], kd, rtol=1e-12)
+            obj = scene._object_body
+            kg = d[DYNAMICS_INDEX["object_mass_kg"]]
+            if obj >= 0:
+                assert mass[row, obj] == pytest.approx(kg, rel=1e-12)
+                lo, hi = cfg.object_mass_scale
+                assert lo * m.body_mass[obj] <= kg <= hi * m.body_mass[obj]
+            else:
+                assert kg == 0.0
+            k = scene.latency[row]
+            assert _dyn(info, "latency_s")[slot] == pytest.approx(k * scene.h, abs=1e-15)
+    # Encoder noise on observation.state's positions only, within its amplitude; info is true.
+    a = np.concatenate([info["q"], np.zeros((6, 14))], axis=1)
+    for _ in range(3):
+        obs, *_, info = venv.step(a)
+        noise = obs[OBS_STATE][:, :14].astype(float) - info["q"]
+        amp = _dyn(info, "encoder_noise_rad")[:, None]
+        assert (np.abs(noise) <= amp + 1e-6).all()  # float32 rounding of the observation
+        assert (np.abs(noise).max(axis=1) > 0.3 * amp[:, 0]).all()
+        np.testing.assert_allclose(obs[OBS_STATE][:, 14:], info["qd"], rtol=1e-6, atol=1e-6)
+
+
+def test_default_randomization_is_nominal_and_bad_ranges_are_refused():
+    assert not RandomizationConfig().active and RandomizationConfig.paper().active
+    with pytest.raises(ValueError, match=r"RandomizationConfig.latency_s must be >= 0.*negative"):
+        RandomizationConfig(latency_s=(-0.01, 0.01))
+    with pytest.raises(ValueError, match=r"RandomizationConfig.friction must satisfy lo <= hi"):
+        RandomizationConfig(friction=(1.2, 0.5))
+    with pytest.raises(ValueError, match=r"RandomizationConfig.mass_scale is a scale"):
+        RandomizationConfig(mass_scale=(-0.1, 1.0))
+    with pytest.raises(ValueError, match=r"RandomizationConfig.encoder_noise_rad must be >= 0"):
+        RandomizationConfig(encoder_noise_rad=(-0.01, 0.0))
+    with pytest.raises(ValueError, match=r"latency_s must be <= 0.02 s"):
+        RandomizationConfig(latency_s=(0.0, 0.05))
+    with pytest.raises(ValueError, match="randomization must be a RandomizationConfig"):
+        G1TeleopVecEnv(num_envs=1, randomization={"friction": (0.5, 1.0)})
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 5])
+def test_latency_of_k_substeps_delays_the_command_by_k(k):
+    """A 0.1 rad step of one joint target: the PD target ramp (the integrator state) starts k
+    substeps late, so after the tick it has covered (5 − k)/5 of the step, and it completes k
+    substeps into the next tick."""
+    h = 0.004
+    cfg = RandomizationConfig(latency_s=(k * h, k * h))
+    venv = G1TeleopVecEnv(num_envs=1, tasks="door", randomization=cfg, nthread=1)
+    obs, info = venv.reset(seed=0)
+    scene = venv._groups[0][2]
+    assert scene.latency[0] == k and _dyn(info, "latency_s")[0] == pytest.approx(k * h)
+    q0 = scene.act[0, scene.index.act_state].copy()
+    hold = np.concatenate([q0, np.zeros(14)])[None]
+    for _ in range(5):  # until the operator's first frames pass the input gate
+        *_, info = venv.step(hold)
+    assert not info["held"][0]
+    np.testing.assert_array_equal(scene.act[0, scene.index.act_state], q0)
+    step = np.zeros(14)
+    step[3] = 0.1
+    a = np.concatenate([q0 + step, np.zeros(14)])[None]
+    venv.step(a)
+    act = scene.act[0, scene.index.act_state]
+    np.testing.assert_allclose(act - q0, step * (5 - k) / 5, atol=1e-12)
+    venv.step(a)
+    np.testing.assert_allclose(scene.act[0, scene.index.act_state] - q0, step, atol=1e-12)
