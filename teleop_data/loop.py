@@ -87,6 +87,7 @@ class TeleopLoop:
         self.source = source
         ix = sim.index
         self.safety = SafetyLayer(safety or SafetyConfig(), ix.q_lower, ix.q_upper, TORQUE_LIMITS)
+        sim.max_joint_speed = self.safety.config.max_joint_speed
         self.clutch = BimanualClutch(clutch)
         self.buttons = ButtonEdges()
         self.status = EpisodeStatus()

@@ -11,6 +11,11 @@ right = joints 7..13; arm index 0 = left, 1 = right). Two stages, each once per 
 
 :meth:`SafetyLayer.clip_torque` is the PD's last line before the motors.
 
+The command gate bounds τ_ff per tick; a torque acts at every 250 Hz physics substep, where one
+saturating tick can spin a light wrist past 30 rad/s. :func:`bound_feedforward` is therefore the
+motion bound the simulator applies at every substep: τ_ff may only accelerate a joint as far as
+its speed limit (``SafetyConfig.max_joint_speed``) allows within that substep.
+
 Every event is logged on this module's logger (warning for holds, debug for clamps) and counted
 in :attr:`SafetyLayer.counts`, once per arm and tick (once per tick for events that hold both).
 """
@@ -85,6 +90,9 @@ class SafetyConfig:
     workspace_hi: tuple[float, float, float] = (0.75, 0.7, 0.6)
     joint_margin: float = 0.02  # q_target kept this far inside the joint limits (rad)
     max_step_rad: float = 0.15  # per-tick bound on the q_target change (rad)
+    max_joint_speed: float = 10.0
+    """rad/s: τ_ff may not drive a joint faster than this (bounded at every physics substep by
+    :func:`bound_feedforward`; above the 7.5 rad/s the per-tick target bound allows)."""
 
     def __post_init__(self) -> None:
         for name in ("stale_timeout_s", "max_pos_jump_m", "max_rot_jump_deg", "quat_norm_tol"):
@@ -93,6 +101,9 @@ class SafetyConfig:
             self, "joint_margin", _config_scalar("joint_margin", self.joint_margin, allow_zero=True)
         )
         object.__setattr__(self, "max_step_rad", _config_scalar("max_step_rad", self.max_step_rad))
+        object.__setattr__(
+            self, "max_joint_speed", _config_scalar("max_joint_speed", self.max_joint_speed)
+        )
         if self.max_rot_jump_deg > 180.0:
             raise ValueError(
                 f"SafetyConfig.max_rot_jump_deg must be <= 180, got {self.max_rot_jump_deg!r}"
@@ -564,6 +575,85 @@ class SafetyLayer:
         if (out != t).any():
             self.counts["torque_clip"] += 1
             _log.debug("clip_torque: torque clipped to the limit")
+        return out
+
+
+FF_SPEED_MARGIN = 0.5
+"""Fraction of a joint's headway to the speed limit that τ_ff may close in one physics step."""
+FF_BRAKE_GAIN = 4.0
+"""Past the limit, τ_ff brakes with this many times ``I / dt`` per rad/s of excess (a quarter
+of the excess removed in one substep by τ_ff alone), saturating at the torque limit."""
+
+
+def bound_feedforward(
+    tau_ff: np.ndarray,
+    qd: np.ndarray,
+    inv_inertia: np.ndarray,
+    tau_limit: np.ndarray,
+    max_speed: float,
+    dt: float,
+) -> np.ndarray:
+    """τ_ff (..., 14) N·m bounded by what the joint velocities ``qd`` (..., 14) rad/s allow over
+    one physics step of ``dt`` s. ``inv_inertia`` (..., 2, 7, 7): per arm, the arm block of the
+    inverse joint-space inertia (``M⁻¹``, kg⁻¹·m⁻²), so that the velocity change τ_ff alone
+    causes, ``dt · M⁻¹ τ``, includes the coupling between the arm's joints.
+
+    Per arm, τ_ff is scaled down (never up, never turned) until no joint's velocity change
+    closes more than ``FF_SPEED_MARGIN`` of its headway to ``±max_speed`` in the direction it
+    pushes (so braking is kept, up to the headway the other way); then each joint past the
+    limit has τ_ff clipped to brake it (``FF_BRAKE_GAIN``). A zero τ_ff below the limit passes
+    unchanged.
+    """
+    lead = tau_ff.shape[:-1]
+    tau = tau_ff.reshape(*lead, 2, 7)
+    v = qd.reshape(*lead, 2, 7)
+    dv = dt * np.einsum("...ij,...j->...i", inv_inertia, tau)
+    head_up = FF_SPEED_MARGIN * np.maximum(max_speed - v, 0.0)
+    head_down = FF_SPEED_MARGIN * np.maximum(max_speed + v, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(dv > 0.0, head_up / dv, np.where(dv < 0.0, head_down / -dv, np.inf))
+    scale = np.minimum(1.0, room.min(axis=-1, keepdims=True))
+    out = tau * scale
+    diag = np.diagonal(inv_inertia, axis1=-2, axis2=-1)  # 1 / effective inertia
+    k = FF_BRAKE_GAIN / (diag * dt)
+    lim = tau_limit.reshape(2, 7)
+    over_up, over_down = v - max_speed, -max_speed - v
+    out = np.where(over_up > 0.0, np.minimum(out, -np.minimum(k * over_up, lim)), out)
+    out = np.where(over_down > 0.0, np.maximum(out, np.minimum(k * over_down, lim)), out)
+    return out.reshape(tau_ff.shape)
+
+
+class ArmInertia:
+    """The arm blocks of ``M⁻¹`` from MuJoCo's sparse inertia (``MjData.M``, CSR by
+    ``M_rownnz`` / ``M_rowadr`` / ``M_colind``), for :func:`bound_feedforward`.
+
+    Each arm with its gripper is one kinematic tree off the fixed torso, so ``M`` is block
+    diagonal by tree and the arm block of ``M⁻¹`` is the arm part of the tree block's inverse.
+    """
+
+    def __init__(self, model, arm_dofs: np.ndarray) -> None:
+        nv = model.nv
+        self._rows = np.repeat(np.arange(nv), model.M_rownnz)
+        self._cols = np.asarray(model.M_colind)
+        self._nv = nv
+        self.trees = []
+        self.pick = []
+        for k in range(2):
+            dofs = np.asarray(arm_dofs[7 * k : 7 * k + 7])
+            tree = np.flatnonzero(model.dof_treeid == model.dof_treeid[dofs[0]])
+            self.trees.append(tree)
+            self.pick.append(np.searchsorted(tree, dofs))
+
+    def inverse(self, m_csr: np.ndarray) -> np.ndarray:
+        """``m_csr`` (..., nM) → (..., 2, 7, 7)."""
+        lead = m_csr.shape[:-1]
+        dense = np.zeros((*lead, self._nv, self._nv))
+        dense[..., self._rows, self._cols] = m_csr
+        dense[..., self._cols, self._rows] = m_csr
+        out = np.empty((*lead, 2, 7, 7))
+        for k, (tree, pick) in enumerate(zip(self.trees, self.pick, strict=True)):
+            inv = np.linalg.inv(dense[..., tree[:, None], tree[None, :]])
+            out[..., k, :, :] = inv[..., pick[:, None], pick[None, :]]
         return out
 
 

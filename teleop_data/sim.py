@@ -5,7 +5,11 @@ receives a joint target and a feed-forward torque; inside the tick the target ra
 from the previous one (the PD actuators' integrator state carries it), so the motor law at every
 substep is
 
-    τ = clip(Kp (q*(t) − q) + Kd (q̇* − q̇) + τ_ff, ±τ_lim),   q̇* = (q*_k − q*_{k−1}) / Δt.
+    τ = clip(Kp (q*(t) − q) + Kd (q̇* − q̇) + b(τ_ff, q̇), ±τ_lim),   q̇* = (q*_k − q*_{k−1}) / Δt,
+
+where ``b`` (:func:`teleop_data.safety.bound_feedforward`), evaluated at every substep from the
+joint velocities then, keeps τ_ff from driving a joint past the safety layer's speed limit
+(a zero τ_ff, the IK's, passes unchanged).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from teleop_data.robot import (
     RobotIndex,
     build_robot_spec,
 )
+from teleop_data.safety import ArmInertia, SafetyConfig, bound_feedforward
 from teleop_data.tasks import ObjectView, Task, make_task
 
 
@@ -86,6 +91,9 @@ class TeleopSim:
         self._forces = np.zeros((2, 3))
         self._quat = np.zeros(4)
         self._hand_cache: tuple[np.ndarray, np.ndarray] | None = None
+        self.max_joint_speed = SafetyConfig().max_joint_speed
+        """rad/s, the τ_ff speed bound (TeleopLoop sets it from its SafetyConfig)."""
+        self._arm_inertia = ArmInertia(self.model, self.index.dof)
 
     # ----------------------------------------------------------------------------- episode
     def reset(self, seed: int | np.random.Generator) -> dict:
@@ -144,7 +152,20 @@ class TeleopSim:
         acc[:] = 0.0
         forces_on = self.force_config.active
         h = m.opt.timestep
+        bound_ff = bool(tau_ff.any())
         for k in range(self.substeps):
+            if bound_ff:
+                if k == 0:  # the inertia of the current pose (forward_kinematics set cinert)
+                    mujoco.mj_crb(m, d)
+                tau = bound_feedforward(
+                    tau_ff,
+                    d.qvel[ix.dof],
+                    self._arm_inertia.inverse(d.M),  # of the last forward pass
+                    TORQUE_LIMITS,
+                    self.max_joint_speed,
+                    h,
+                )
+                d.ctrl[ix.act_ff] = tau + self.kd * rate
             if forces_on:
                 t = self.t + k * h
                 for s in range(2):

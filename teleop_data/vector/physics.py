@@ -24,6 +24,7 @@ from mujoco.batch import Batch
 from teleop_data.forces import ForceConfig, ForceProfile
 from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import CONTROL_DT, GRIPPER_OPEN_M, HOME_Q, TORQUE_LIMITS, RobotIndex
+from teleop_data.safety import ArmInertia, SafetyConfig, bound_feedforward
 from teleop_data.sim import TeleopSim
 from teleop_data.tasks import make_task
 
@@ -163,6 +164,11 @@ class BatchScene:
         # The command of the previous tick (start, rate, feed-forward), for rows a whole
         # control period late.
         self._late = (np.tile(HOME_Q, (n, 1)), np.zeros((n, 14)), np.zeros((n, 14)))
+        self._cur_tau = np.zeros((n, 14))  # the τ_ff / rate of the command the motors run
+        self._cur_rate = np.zeros((n, 14))
+        self.max_joint_speed = SafetyConfig().max_joint_speed
+        self._arm_inertia = ArmInertia(m, self.index.dof)
+        self.mass_matrix = b.bind("M")
         self.prev_target = np.tile(HOME_Q, (n, 1))
         self.t = np.zeros(n)
         self.params: list[EpisodeParams] = [EpisodeParams() for _ in range(n)]
@@ -258,6 +264,8 @@ class BatchScene:
         self._profiles[r] = list(sc._profiles)
         self._load_segments(r)
         self.forces[r] = 0.0
+        self._cur_tau[r] = 0.0
+        self._cur_rate[r] = 0.0
         self.prev_target[r] = HOME_Q
         self.t[r] = 0.0
         self.resistance[r] = sc.task.resistance_n()
@@ -313,7 +321,6 @@ class BatchScene:
         motor torque over the tick (n, 14) N·m."""
         ix = self.index
         rate = (q_target - self.prev_target) / CONTROL_DT
-        ff = tau_ff + self.kd * rate
         opening = GRIPPER_OPEN_M * (1.0 - np.clip(grippers, 0.0, 1.0))
         self.ctrl[:, ix.fingers.ravel()] = np.repeat(opening, 2, axis=1)
         forces_on = bool(self._forces_on.any())
@@ -323,7 +330,7 @@ class BatchScene:
         if full.size:
             # A whole period late: last tick's command starts now, this one waits a tick.
             self._write_command(full, *(x[full] for x in self._late))
-            for x, v in zip(self._late, (start, rate, ff), strict=True):
+            for x, v in zip(self._late, (start, rate, tau_ff), strict=True):
                 x[full] = v[full]
         acc = np.zeros((self.n, self.model.nv))
         for s in range(self.substeps):
@@ -331,11 +338,13 @@ class BatchScene:
             # then that row's previous command keeps ramping.
             if not any_delay:
                 if s == 0:
-                    self._write_command(slice(None), start, rate, ff)
+                    self._write_command(slice(None), start, rate, tau_ff)
             else:
                 now = np.flatnonzero(self.latency == s)
                 if now.size:
-                    self._write_command(now, start[now], rate[now], ff[now])
+                    self._write_command(now, start[now], rate[now], tau_ff[now])
+            if self._cur_tau.any():
+                self._bound_feedforward()
             if forces_on:
                 self._apply_forces(self.t + s * self.h)
             last = s == self.substeps - 1
@@ -345,9 +354,9 @@ class BatchScene:
         self.t += CONTROL_DT
         return acc[:, ix.dof] / self.substeps
 
-    def _write_command(self, rows, prev: np.ndarray, rate: np.ndarray, ff: np.ndarray) -> None:
-        """The PD command of ``rows``: ramp from ``prev`` (rad) at ``rate`` (rad/s), motor
-        feed-forward ``ff`` (N·m, τ_ff + Kd·rate)."""
+    def _write_command(self, rows, prev: np.ndarray, rate: np.ndarray, tau: np.ndarray) -> None:
+        """The PD command of ``rows``: ramp from ``prev`` (rad) at ``rate`` (rad/s), feed-forward
+        torque ``tau`` (N·m; the motor gets τ_ff + Kd·rate)."""
         ix = self.index
         a = self.act
         a_rows = a[rows]
@@ -355,8 +364,23 @@ class BatchScene:
         a[rows] = a_rows
         c_rows = self.ctrl[rows]
         c_rows[:, ix.act_pd] = rate
-        c_rows[:, ix.act_ff] = ff
+        c_rows[:, ix.act_ff] = tau + self.kd[rows] * rate
         self.ctrl[rows] = c_rows
+        self._cur_tau[rows] = tau
+        self._cur_rate[rows] = rate
+
+    def _bound_feedforward(self) -> None:
+        """TeleopSim's per-substep τ_ff speed bound, for every row, from the velocities now."""
+        ix = self.index
+        tau = bound_feedforward(
+            self._cur_tau,
+            self.qvel[:, ix.dof],
+            self._arm_inertia.inverse(self.mass_matrix),
+            TORQUE_LIMITS,
+            self.max_joint_speed,
+            self.h,
+        )
+        self.ctrl[:, ix.act_ff] = tau + self.kd * self._cur_rate
 
     def _apply_forces(self, t: np.ndarray) -> None:
         """Palm forces at times ``t`` (n,) s into ``qfrc_applied`` as ``mj_applyFT`` adds them:

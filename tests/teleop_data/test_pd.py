@@ -2,11 +2,13 @@
 
 The law at every physics substep k of a control tick (DESIGN §5, teleop_data.sim):
 
-    τ_k = clip(Kp (q*(t_k) − q) + Kd (q̇* − q̇) + τ_ff, ±τ_lim),
+    τ_k = clip(Kp (q*(t_k) − q) + Kd (q̇* − q̇) + b(τ_ff, q̇), ±τ_lim),
     q*(t_k) = prev + k·h·q̇*,   q̇* = (new − prev) / CONTROL_DT.
 
 With MuJoCo's default ``actearly=false`` the force at a step uses ``data.act`` before that step
-integrates it, hence ``k·h`` (not ``(k+1)·h``).
+integrates it, hence ``k·h`` (not ``(k+1)·h``). ``b`` is the safety layer's τ_ff speed bound
+(:func:`teleop_data.safety.bound_feedforward`) from the velocities at the substep and the inertia
+of the last forward pass.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import pytest
 
 from teleop_data.controllers import GravityModel
 from teleop_data.robot import CONTROL_DT, GRIPPER_OPEN_M, HOME_Q, TORQUE_LIMITS
+from teleop_data.safety import ArmInertia, bound_feedforward
 from teleop_data.sim import TeleopSim
 
 TOL_NM = 1e-9
@@ -54,13 +57,27 @@ def replicate_tick(
     data.ctrl[ix.act_ff] = tau_ff + sim.kd * rate
     data.ctrl[ix.fingers.ravel()] = GRIPPER_OPEN_M
     applied, law = [], []
+    inertia = ArmInertia(m, ix.dof)
     for k in range(sim.substeps):
+        ff = tau_ff
+        if tau_ff.any():
+            if k == 0:
+                mujoco.mj_crb(m, data)
+            ff = bound_feedforward(
+                tau_ff,
+                data.qvel[ix.dof],
+                inertia.inverse(data.M),
+                TORQUE_LIMITS,
+                sim.max_joint_speed,
+                h,
+            )
+            data.ctrl[ix.act_ff] = ff + sim.kd * rate
         mujoco.mj_forward(m, data)
         q, qd = data.qpos[ix.qpos], data.qvel[ix.dof]
         q_star = prev + k * h * rate
         # The integrator state carries the interpolated target.
         np.testing.assert_allclose(data.act[ix.act_state], q_star, rtol=0, atol=1e-12)
-        raw = sim.kp * (q_star - q) + sim.kd * (rate - qd) + tau_ff
+        raw = sim.kp * (q_star - q) + sim.kd * (rate - qd) + ff
         law.append(np.clip(raw, -TORQUE_LIMITS, TORQUE_LIMITS))
         applied.append(data.qfrc_actuator[ix.dof].copy())
         mujoco.mj_step(m, data)

@@ -415,6 +415,7 @@ def test_clip_torque_always_finite_and_bounded(tau):
         ("max_rot_jump_deg", 200.0, "SafetyConfig.max_rot_jump_deg must be <= 180, got 200.0"),
         ("quat_norm_tol", 1.0, "SafetyConfig.quat_norm_tol must be < 1, got 1.0"),
         ("joint_margin", -0.01, "SafetyConfig.joint_margin must be >= 0, got -0.01"),
+        ("max_joint_speed", 0.0, "SafetyConfig.max_joint_speed must be > 0, got 0.0"),
         ("max_step_rad", "0.1", "SafetyConfig.max_step_rad must be a number, got '0.1'"),
         ("workspace_lo", (0.0, 0.0), "SafetyConfig.workspace_lo must have shape (3,), got"),
         ("workspace_hi", (0.75, -0.8, 0.6), "SafetyConfig.workspace_lo must be < workspace_hi"),
@@ -456,3 +457,109 @@ def test_a_lasting_hold_warns_once_then_logs_at_debug(caplog):
     holds = [r for r in caplog.records if "pose jump" in r.getMessage()]
     assert [r.levelname for r in holds] == ["WARNING"] + ["DEBUG"] * 4
     assert layer.counts["pos_jump"] == 5
+
+
+# ------------------------------------------------------------------ τ_ff motion bound (#14.3)
+INV_I = np.stack([np.diag(np.full(7, 1.0 / 0.01))] * 2)  # decoupled joints, 0.01 kg·m²
+
+
+def test_bound_feedforward_passes_zero_and_small_torques_unchanged():
+    from teleop_data.safety import bound_feedforward
+
+    qd = np.linspace(-9.0, 9.0, 14)
+    zero = np.zeros(14)
+    out = bound_feedforward(zero, qd, INV_I, TAU_LIMIT, 10.0, 0.004)
+    np.testing.assert_array_equal(out, zero)
+    small = np.full(14, 0.01)  # Δv = 0.004 rad/s per step: far inside every headway
+    np.testing.assert_array_equal(
+        bound_feedforward(small, qd, INV_I, TAU_LIMIT, 10.0, 0.004), small
+    )
+
+
+def test_bound_feedforward_limits_acceleration_towards_the_limit_and_brakes_past_it():
+    from teleop_data.safety import FF_SPEED_MARGIN, bound_feedforward
+
+    dt, vmax = 0.004, 10.0
+    qd = np.zeros(14)
+    qd[:7] = 9.0  # left arm near the limit, moving up
+    tau = np.tile(TAU_LIMIT[:7], 2)
+    out = bound_feedforward(tau, qd, INV_I, TAU_LIMIT, vmax, dt)
+    dv = dt * out[:7] / 0.01
+    assert (dv <= FF_SPEED_MARGIN * (vmax - 9.0) + 1e-12).all()  # half the 1 rad/s headway
+    # The right arm at rest: one step of full τ_ff would reach 10 rad/s on the lightest
+    # joint, so the arm's τ_ff is scaled (not turned) to half the 10 rad/s headway.
+    dv_right = dt * out[7:] / 0.01
+    assert dv_right.max() == pytest.approx(FF_SPEED_MARGIN * vmax)
+    np.testing.assert_allclose(out[7:] / tau[7:], out[7] / tau[7])
+    # Opposing the motion: braking is kept (same sign), up to the headway the other way.
+    brake = bound_feedforward(-tau, qd, INV_I, TAU_LIMIT, vmax, dt)
+    assert (np.sign(brake) == -1.0).all()
+    assert (dt * brake[:7] / 0.01 >= -FF_SPEED_MARGIN * (vmax + 9.0) - 1e-12).all()
+    # Past the limit τ_ff brakes, even when asked for nothing or for more speed.
+    qd[:7] = 10.5
+    for ask in (np.zeros(14), tau):
+        out = bound_feedforward(ask, qd, INV_I, TAU_LIMIT, vmax, dt)
+        assert (out[:7] < 0.0).all()
+
+
+class _SaturatingFeedforward:
+    """An adversarial controller: τ_ff at its limit on every joint, alternating sign between
+    neighbouring joints and every 15 ticks; the joint targets follow the measured joints (so the
+    PD does not resist) within the command gate's rate bound."""
+
+    name = "saturating_tau_ff"
+
+    def __init__(self) -> None:
+        self.k = 0
+
+    def reset(self, q: np.ndarray) -> None:
+        self.k = 0
+
+    def act(self, obs, active):
+        from teleop_data.robot import TORQUE_LIMITS
+
+        self.k += 1
+        sign = 1.0 if (self.k // 15) % 2 == 0 else -1.0
+        return obs.state[:14].copy(), sign * TORQUE_LIMITS * np.array([1.0, -1.0] * 7)
+
+    def sync(self, q_command: np.ndarray) -> None:
+        pass
+
+
+def _peak_substep_speed(monkeypatch, max_joint_speed: float) -> float:
+    """Peak |q̇| over every 250 Hz physics substep of 2 s under the saturating controller."""
+    import mujoco
+
+    from teleop_data.loop import TeleopLoop
+    from teleop_data.operators import make_operator
+    from teleop_data.sim import TeleopSim
+
+    sim = TeleopSim("door")
+    loop = TeleopLoop(
+        sim,
+        _SaturatingFeedforward(),
+        make_operator("door"),
+        safety=SafetyConfig(max_joint_speed=max_joint_speed),
+    )
+    peak = [0.0]
+    step = mujoco.mj_step
+
+    def recording_step(m, d, *args):
+        step(m, d, *args)
+        peak[0] = max(peak[0], float(np.abs(d.qvel[sim.index.dof]).max()))
+
+    monkeypatch.setattr(mujoco, "mj_step", recording_step)
+    loop.reset(3)
+    for _ in range(100):
+        loop.tick()
+    return peak[0]
+
+
+def test_saturating_feedforward_keeps_joint_speed_under_the_limit(monkeypatch):
+    """The probe's defect: τ_ff at its limit spun a wrist past 25 rad/s in a tick. With the
+    bound every substep's joint speed stays under SafetyConfig.max_joint_speed (two limits)."""
+    logging.getLogger("teleop_data.safety").setLevel(logging.ERROR)
+    unbounded = _peak_substep_speed(monkeypatch, 1e9)
+    assert unbounded > 20.0  # what the layer allowed before the bound
+    for limit in (10.0, 6.0):
+        assert _peak_substep_speed(monkeypatch, limit) <= limit

@@ -25,6 +25,7 @@ from teleop_data.env import ENV_ID, G1TeleopEnv
 from teleop_data.forces import ForceConfig
 from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import GRIPPER_OPEN_M
+from teleop_data.safety import SafetyConfig
 from teleop_data.tasks.pick_place import PickPlace
 from teleop_data.vec_env import G1TeleopVecEnv
 
@@ -333,3 +334,26 @@ def test_latency_of_k_substeps_delays_the_command_by_k(k):
     np.testing.assert_allclose(act - q0, step * (5 - k) / 5, atol=1e-12)
     venv.step(a)
     np.testing.assert_allclose(scene.act[0, scene.index.act_state] - q0, step, atol=1e-12)
+
+
+def test_saturating_feedforward_is_bounded_as_in_the_single_env():
+    """τ_ff at its limit, flipping sign: the per-substep speed bound acts in both envs, and the
+    trajectories stay bit-identical (states, torques)."""
+    seed = 8
+    single = G1TeleopEnv("door")
+    obs, _ = single.reset(seed=seed)
+    venv = G1TeleopVecEnv(num_envs=1, tasks="door", nthread=1)
+    vobs, _ = venv.reset(seed=seed)
+    lim = single.action_space.high[14:].astype(float)
+    top = 0.0
+    for t in range(60):
+        sign = 1.0 if (t // 15) % 2 == 0 else -1.0
+        a = np.concatenate(
+            [obs[OBS_STATE][:14].astype(float), sign * lim * ((-1) ** np.arange(14))]
+        )
+        obs, _, _, _, info = single.step(a)
+        vobs, _, _, _, vinfo = venv.step(a[None])
+        np.testing.assert_array_equal(vobs[OBS_STATE][0], obs[OBS_STATE], err_msg=f"t={t}")
+        np.testing.assert_array_equal(vinfo["tau"][0], info["tau"])
+        top = max(top, float(np.abs(vinfo["qd"][0]).max()))
+    assert 3.0 < top <= SafetyConfig().max_joint_speed
