@@ -397,6 +397,7 @@ class RecordSession:
             "seed": str(seed),
             "model_hash": mhash,
             "layout": _json(layout),
+            "dynamics": _json(sim.dynamics()),  # privileged.dynamics by name (recorded)
             "started_at": started_at,
             **common,
         }

@@ -169,9 +169,7 @@ class G1TeleopEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         sim = self.sim
         hp, hq = sim.hand_poses()
-        dyn = dynamics_vector(
-            door_resistance_n=sim.task.resistance_n(), object_mass_kg=sim.task.object_mass_kg()
-        )
+        dyn = dynamics_vector(sim.dynamics())
         return {
             PRIV_WRENCH: sim.wrench(),
             PRIV_HAND_POSE: pack_vr(hp, hq),

@@ -131,6 +131,21 @@ class TeleopSim:
         self.t = 0.0
         return layout
 
+    def dynamics(self) -> dict[str, float]:
+        """This episode's ``privileged.dynamics`` by name (:data:`~teleop_data.contract.
+        DYNAMICS_PARAMS`): nominal physics (no randomisation in the single-episode sim), the PD
+        gain scales against :class:`PDGains`' defaults, the task's door resistance (N) and
+        object mass (kg)."""
+        from teleop_data.contract import DYNAMICS_NOMINAL
+
+        ref_kp, ref_kd = PDGains().arrays()
+        out = dict(DYNAMICS_NOMINAL)
+        out["kp_scale"] = float(np.mean(self.kp / ref_kp))
+        out["kd_scale"] = float(np.mean(self.kd / ref_kd))
+        out["door_resistance_n"] = float(self.task.resistance_n())
+        out["object_mass_kg"] = float(self.task.object_mass_kg())
+        return out
+
     def set_force_alpha(self, alpha: float) -> None:
         """Curriculum hook: change α of both palms' profiles (next hold)."""
         for p in self._profiles:

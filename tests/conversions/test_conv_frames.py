@@ -55,7 +55,12 @@ def test_frames_at_50_fps_are_the_recorded_ticks(recording) -> None:
         assert p.frames[k].dtype == np.float32 and p.frames[k].shape == (len(t), FEATURE_DIMS[k])
         assert np.array_equal(p.frames[k], v.astype(np.float32)), k  # bit-exact after the cast
     dyn, source = episode_dynamics(recording)
-    assert source == "nominal" and dyn[-1] == pytest.approx(0.5)  # the 0.5 kg box
+    # record-session records the episode's dynamics by name (no longer "nominal").
+    from teleop_data.contract import DYNAMICS_INDEX
+
+    assert source == "recorded"
+    assert dyn[DYNAMICS_INDEX["object_mass_kg"]] == pytest.approx(0.5)  # the 0.5 kg box
+    assert dyn[DYNAMICS_INDEX["mass_scale"]] == 1.0 and dyn[DYNAMICS_INDEX["latency_s"]] == 0.0
     assert np.array_equal(p.frames[PRIV_DYNAMICS], np.tile(dyn.astype(np.float32), (len(t), 1)))
 
 
