@@ -357,3 +357,31 @@ def test_saturating_feedforward_is_bounded_as_in_the_single_env():
         np.testing.assert_array_equal(vinfo["tau"][0], info["tau"])
         top = max(top, float(np.abs(vinfo["qd"][0]).max()))
     assert 3.0 < top <= SafetyConfig().max_joint_speed
+
+
+@pytest.mark.slow  # ~8 s on an idle core: a whole episode in both envs
+def test_a_whole_episode_ends_as_in_the_single_env():
+    """door under IK+PD until the operator saves it: the vec env terminates on the same tick
+    with the same success, and its final observation is the single env's last."""
+    seed = 1000
+    env = G1TeleopEnv("door")
+    ctrl = make_controller("ik")
+    obs, _ = env.reset(seed=seed)
+    ctrl.reset(env.sim.joint_state()[0])
+    venv = G1TeleopVecEnv(num_envs=1, tasks="door", nthread=1)
+    venv.reset(seed=seed)
+    for t in range(2000):
+        q, tau = ctrl.act(env.loop._pending[5], env.loop.active)
+        a = np.concatenate([q, tau])
+        obs, r, term, trunc, info = env.step(a)
+        vobs, vr, vterm, vtrunc, vinfo = venv.step(a[None])
+        assert (vterm[0], vtrunc[0], vr[0]) == (term, trunc, r), t
+        if term or trunc:
+            break
+        for key, v in vobs.items():
+            np.testing.assert_array_equal(v[0], obs[key], err_msg=f"{key} t={t}")
+    assert term and info["success"]  # the operator saved a successful episode
+    assert vinfo["_final"][0] and vinfo["final_info"]["success"][0]
+    for key, v in vinfo["final_obs"].items():
+        np.testing.assert_array_equal(v[0], obs[key], err_msg=key)
+    assert vinfo["elapsed_steps"][0] == 0 and vinfo["final_info"]["elapsed_steps"][0] == t + 1
