@@ -68,7 +68,7 @@ def bench(task: str, n: int, threads: int, reps: int, with_policy: bool) -> dict
     obs, info = env.reset(seed=0)
     hold = np.concatenate([info["q"], np.zeros((n, 14))], axis=1)
     batch = env._groups[0][2].batch
-    ticks = int(np.clip(4000 // n, 40, 600))
+    ticks = int(np.clip(2400 // n, 30, 400))
     state = {"obs": obs}
 
     def env_step() -> None:
@@ -94,6 +94,19 @@ def bench(task: str, n: int, threads: int, reps: int, with_policy: bool) -> dict
     return {k: float(np.median(v)) if v else float("nan") for k, v in out.items()}
 
 
+def bench_single(task: str, reps: int) -> float:
+    """G1TeleopEnv steps/s with the same fixed action (the environment this one replaces)."""
+    from teleop_data.env import G1TeleopEnv
+
+    env = G1TeleopEnv(task)
+    env.reset(seed=0)
+    hold = np.concatenate([env.sim.joint_state()[0], np.zeros(14)])
+    for _ in range(10):
+        env.step(hold)
+    ticks = 300
+    return float(np.median([ticks / _block(lambda: env.step(hold), ticks) for _ in range(reps)]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--tasks", default="all", help="task names, comma-separated, or 'all'")
@@ -113,7 +126,10 @@ def main() -> None:
         torch.set_num_threads(1)
     load_before = _load()
     rows = []
+    singles = {}
     for task in tasks:
+        singles[task] = bench_single(task, args.reps)
+        print(f"{task}: G1TeleopEnv {singles[task]:,.0f} steps/s", flush=True)
         for n in ns:
             r = bench(task, n, threads, args.reps, args.policy)
             ratio = r["env"] / r["floor"]
@@ -140,6 +156,9 @@ env and floor blocks alternate in one run. Fixed action (hold the reset pose).
 the default-size `teleop_lstm` (fp32, no gradients, one torch thread) per tick.
 
 {table}
+
+Same run, `G1TeleopEnv.step` (one episode, one process) with the same action:
+{", ".join(f"{t} {v:,.0f} steps/s" for t, v in singles.items())}.
 """
     print(f"load before {load_before}, after {load_after}")
     if args.write:
