@@ -385,3 +385,33 @@ def test_a_whole_episode_ends_as_in_the_single_env():
     for key, v in vinfo["final_obs"].items():
         np.testing.assert_array_equal(v[0], obs[key], err_msg=key)
     assert vinfo["elapsed_steps"][0] == 0 and vinfo["final_info"]["elapsed_steps"][0] == t + 1
+
+
+def test_randomised_forced_mixed_tasks_autoreset_and_stay_finite(monkeypatch):
+    """All tasks, paper ranges, palm forces and α, episodes of 0.3 s: 40 ticks through two
+    autoresets per slot; everything finite, new draws per episode, non-finite actions held."""
+    from teleop_data.tasks.bimanual_insert import BimanualInsert
+    from teleop_data.tasks.door import Door
+
+    for cls in (PickPlace, Door, BimanualInsert):
+        monkeypatch.setattr(cls, "max_duration_s", 0.3)
+    venv = G1TeleopVecEnv(
+        num_envs=3, tasks="all", force=8.0, randomization=RandomizationConfig.paper(), nthread=1
+    )
+    venv.set_alpha(np.array([0.2, 0.6, 1.0]))
+    obs, info = venv.reset(seed=12)
+    first = info[PRIV_DYNAMICS].copy()
+    a = np.concatenate([info["q"], np.zeros((3, 14))], axis=1)
+    ends = 0
+    for t in range(40):
+        act = a.copy()
+        if t == 20:
+            act[1, 3] = np.nan  # slot 1, left arm
+        obs, r, term, trunc, info = venv.step(act)
+        ends += int((term | trunc).sum())
+        assert all(np.isfinite(v).all() for v in obs.values()) and np.isfinite(r).all()
+        if t == 20:
+            assert info["held_arms"][1].tolist() == [True, False]
+    assert ends == 6
+    assert not np.array_equal(first, info[PRIV_DYNAMICS])
+    np.testing.assert_array_equal(info["alpha"], [0.2, 0.6, 1.0])
