@@ -176,7 +176,9 @@ class G1TeleopVecEnv(VectorEnv):
         self._row_of = np.zeros(n, dtype=np.int64)
         for gi, name in enumerate(dict.fromkeys(self.tasks)):
             slots = np.flatnonzero(self.slot_task == TASKS.index(name))
-            scene = BatchScene(name, len(slots), self.nthread, fc, self.randomization)
+            # More threads than simulations only adds hand-offs.
+            threads = min(self.nthread, len(slots))
+            scene = BatchScene(name, len(slots), threads, fc, self.randomization)
             self._groups.append((name, slots, scene, TaskReader(scene)))
             self._group_of[slots] = gi
             self._row_of[slots] = np.arange(len(slots))

@@ -36,6 +36,21 @@ def mat2quat(m: np.ndarray) -> np.ndarray:
     q = np.empty((*m.shape[:-2], 4))
     tr = m0 + m4 + m8
     b0 = tr > 0
+    if b0.all():  # the common case: no branch to select (same arithmetic as below)
+        s0 = 0.5 * np.sqrt(1 + tr)
+        q[..., 0] = s0
+        q[..., 1] = 0.25 * (m7 - m5) / s0
+        q[..., 2] = 0.25 * (m2 - m6) / s0
+        q[..., 3] = 0.25 * (m3 - m1) / s0
+    else:
+        _branches(q, b0, tr, (m0, m1, m2, m3, m4, m5, m6, m7, m8))
+    n = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)
+    return q / n[..., None]
+
+
+def _branches(q: np.ndarray, b0: np.ndarray, tr: np.ndarray, mm: tuple) -> None:
+    """mat2quat's four branches (the largest quaternion component first), into ``q``."""
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = mm
     b1 = ~b0 & (m0 > m4) & (m0 > m8)
     b2 = ~b0 & ~b1 & (m4 > m8)
     b3 = ~b0 & ~b1 & ~b2
@@ -52,5 +67,3 @@ def mat2quat(m: np.ndarray) -> np.ndarray:
         )
     for i in range(4):
         q[..., i] = np.select([b0, b1, b2, b3], [c[i] for c in cand])
-    n = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)
-    return q / n[..., None]

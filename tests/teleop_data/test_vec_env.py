@@ -415,3 +415,26 @@ def test_randomised_forced_mixed_tasks_autoreset_and_stay_finite(monkeypatch):
     assert ends == 6
     assert not np.array_equal(first, info[PRIV_DYNAMICS])
     np.testing.assert_array_equal(info["alpha"], [0.2, 0.6, 1.0])
+
+
+def test_batched_rotations_match_mujoco():
+    """vector.spatial against mju_quat2Mat / mju_mat2Quat on random rotations (all four
+    branches of mat2quat, batched and the all-positive-trace fast path): within 1 ulp."""
+    from teleop_data.vector.spatial import mat2quat, quat2mat
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(400, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[0] = [1.0, 0.0, 0.0, 0.0]
+    mats = quat2mat(q)
+    ref_m = np.empty((400, 9))
+    ref_q = np.empty((400, 4))
+    for i in range(400):
+        mujoco.mju_quat2Mat(ref_m[i], q[i])
+        mujoco.mju_mat2Quat(ref_q[i], mats[i].ravel())
+    np.testing.assert_allclose(mats.reshape(-1, 9), ref_m, rtol=0, atol=4.5e-16)
+    tr = np.trace(mats, axis1=1, axis2=2)
+    assert (tr < 0).sum() > 50  # the other branches are exercised
+    np.testing.assert_allclose(mat2quat(mats), ref_q, rtol=0, atol=4.5e-16)
+    pos = tr > 0
+    np.testing.assert_allclose(mat2quat(mats[pos]), ref_q[pos], rtol=0, atol=4.5e-16)
