@@ -17,8 +17,6 @@ With randomisation off, slot k's episode with seed s reproduces ``G1TeleopEnv`` 
 given the same actions: the physics and the joint state bit for bit, the torso-frame poses to
 ~1e-15 (``tests/teleop_data/test_vec_env.py``). See :mod:`teleop_data.randomization` for the
 per-episode dynamics and ``docs/design.md`` ("Batched environment") for the decisions.
-
-Interface: ``/coord``-agreed, see :class:`G1TeleopVecEnv`.
 """
 
 from __future__ import annotations
@@ -59,7 +57,7 @@ from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import N_ARM_JOINTS, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState
-from teleop_data.tasks import ObjectView, make_task
+from teleop_data.tasks import make_task
 from teleop_data.vector.physics import BatchScene
 from teleop_data.vector.scene import TaskReader
 from teleop_data.vr_input import BimanualClutch, ButtonEdges
@@ -86,6 +84,22 @@ def _resolve_tasks(tasks: Sequence[str] | str) -> tuple[str, ...]:
             raise ValueError(f"tasks must be task names, got {t!r}; valid: {', '.join(TASKS)}")
         validate_task(t)
     return out
+
+
+def _check_count(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        hint = " (or None: all cores)" if name == "nthread" else ""
+        raise ValueError(f"{name} must be an integer >= 1{hint}, got {value!r}")
+    return int(value)
+
+
+def _force_config(force: float | ForceConfig) -> ForceConfig:
+    if isinstance(force, ForceConfig):
+        return force
+    try:
+        return ForceConfig(magnitude_n=float(force))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"force must be a magnitude in N or a ForceConfig: {e}") from None
 
 
 @dataclass
@@ -137,33 +151,19 @@ class G1TeleopVecEnv(VectorEnv):
         task: str | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        _check_count("num_envs", num_envs)
         if render_mode is not None:
             raise ValueError(
                 f"G1TeleopVecEnv does not render: render_mode must be None, got {render_mode!r}"
             )
-        if task is not None:
-            tasks = task
-        self.tasks = _resolve_tasks(tasks)
-        if isinstance(force, ForceConfig):
-            fc = force
-        else:
-            try:
-                fc = ForceConfig(magnitude_n=float(force))
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"force must be a magnitude in N or a ForceConfig: {e}") from None
+        self.tasks = _resolve_tasks(task if task is not None else tasks)
+        fc = _force_config(force)
         if randomization is not None and not isinstance(randomization, RandomizationConfig):
             raise ValueError(
                 "randomization must be a RandomizationConfig or None, "
                 f"got {type(randomization).__name__}"
             )
-        if nthread is None:
-            nthread = available_cores()
-        if isinstance(nthread, bool) or not isinstance(nthread, int | np.integer) or nthread < 1:
-            raise ValueError(
-                f"nthread must be an integer >= 1 (or None: all cores), got {nthread!r}"
-            )
+        nthread = available_cores() if nthread is None else _check_count("nthread", nthread)
         self.num_envs = n = int(num_envs)
         self.force_config = fc
         self.randomization = randomization or RandomizationConfig()
@@ -542,4 +542,4 @@ class G1TeleopVecEnv(VectorEnv):
         }
 
 
-__all__ = ["DYNAMICS_DIM", "DYNAMICS_INDEX", "G1TeleopVecEnv", "ObjectView", "available_cores"]
+__all__ = ["DYNAMICS_DIM", "DYNAMICS_INDEX", "G1TeleopVecEnv", "available_cores"]

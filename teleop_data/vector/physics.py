@@ -26,7 +26,6 @@ from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import CONTROL_DT, GRIPPER_OPEN_M, HOME_Q, TORQUE_LIMITS, RobotIndex
 from teleop_data.safety import ArmInertia, SafetyConfig, bound_feedforward
 from teleop_data.sim import TeleopSim
-from teleop_data.tasks import make_task
 
 _STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "mocap_pos", "mocap_quat")
 _EPISODE_MODEL_FIELDS = ("body_pos", "geom_pos", "dof_frictionloss")
@@ -157,7 +156,17 @@ class BatchScene:
             self._robot_bodies = self._robot_body_ids()
             obj = OBJECT_BODIES[task]
             self._object_body = m.body(obj).id if obj else -1
-        # Per-row episode state.
+        self.max_joint_speed = SafetyConfig().max_joint_speed
+        self._arm_inertia = ArmInertia(m, self.index.dof)
+        self.mass_matrix = b.bind("M")
+        self.torso_pos = self.scratch._torso_pos.copy()
+        self.torso_rt = self.scratch._torso_rt.copy()
+        self._chains = self._palm_chains()
+        self._alloc_rows(n)
+
+    # ----------------------------------------------------------------------------- set-up
+    def _alloc_rows(self, n: int) -> None:
+        """Per-row episode state (filled at each row's reset)."""
         self.kp = np.tile(self.kp0, (n, 1))
         self.kd = np.tile(self.kd0, (n, 1))
         self.latency = np.zeros(n, dtype=np.int64)
@@ -166,9 +175,6 @@ class BatchScene:
         self._late = (np.tile(HOME_Q, (n, 1)), np.zeros((n, 14)), np.zeros((n, 14)))
         self._cur_tau = np.zeros((n, 14))  # the τ_ff / rate of the command the motors run
         self._cur_rate = np.zeros((n, 14))
-        self.max_joint_speed = SafetyConfig().max_joint_speed
-        self._arm_inertia = ArmInertia(m, self.index.dof)
-        self.mass_matrix = b.bind("M")
         self.prev_target = np.tile(HOME_Q, (n, 1))
         self.t = np.zeros(n)
         self.params: list[EpisodeParams] = [EpisodeParams() for _ in range(n)]
@@ -185,11 +191,7 @@ class BatchScene:
             for k, s in (("prev", (3,)), ("next", (3,)), ("start", ()), ("len", ()))
         }
         self.alpha = np.full(n, np.nan)
-        self.torso_pos = self.scratch._torso_pos.copy()
-        self.torso_rt = self.scratch._torso_rt.copy()
-        self._chains = self._palm_chains()
 
-    # ----------------------------------------------------------------------------- set-up
     def _robot_body_ids(self) -> np.ndarray:
         """Bodies of the robot (the pelvis subtree), whose masses ``mass_scale`` scales."""
         m = self.model
@@ -444,9 +446,6 @@ class BatchScene:
             return np.zeros(self.n, dtype=bool)
         return (self.sensordata[:, : len(self._touch)] > 0).any(axis=1)
 
-    def dynamics(self) -> list[EpisodeParams]:
-        return self.params
-
 
 def _task_state(sim: TeleopSim) -> dict:
     """The per-episode numbers a task's success and views read (copied from its instance)."""
@@ -468,4 +467,4 @@ def _static_view(sim: TeleopSim) -> dict:
     }
 
 
-__all__ = ["OBJECT_BODIES", "BatchScene", "EpisodeParams", "TORQUE_LIMITS", "make_task"]
+__all__ = ["OBJECT_BODIES", "BatchScene", "EpisodeParams"]
