@@ -395,7 +395,8 @@ class G1TeleopVecEnv(VectorEnv):
         seeds = [int(x) for x in self._rng.integers(2**31, size=slots.size)]
         self._reset_slots(slots, seeds)
         new_obs = self._observe(slots)
-        new_info = self._info(info["held_arms"], info["tau"])
+        # The new episodes' rows, as reset() gives them (nothing held, no torque yet).
+        new_info = self._info(np.zeros_like(info["held_arms"]), np.zeros_like(info["tau"]))
         for k in obs:
             obs[k][slots] = new_obs[k][slots]
         for k, v in new_info.items():

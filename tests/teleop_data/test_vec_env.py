@@ -136,6 +136,8 @@ def test_autoreset_gives_the_final_observation_and_truncates(monkeypatch):
     # The returned observation is the next episode's first, with its own seed.
     new_seed = int(info["episode_seed"][0])
     assert new_seed != seed and info["elapsed_steps"][0] == 0
+    assert not info["held"][0] and not info["tau"][0].any()  # as reset() reports a new episode
+    assert info["final_info"]["tau"][0].any()
     fresh, _ = single.reset(seed=new_seed)
     for key, v in obs.items():
         np.testing.assert_array_equal(v[0], fresh[key], err_msg=key)
