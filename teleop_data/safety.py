@@ -632,27 +632,36 @@ class ArmInertia:
     """
 
     def __init__(self, model, arm_dofs: np.ndarray) -> None:
-        nv = model.nv
-        self._rows = np.repeat(np.arange(nv), model.M_rownnz)
-        self._cols = np.asarray(model.M_colind)
-        self._nv = nv
-        self.trees = []
-        self.pick = []
+        rows = np.repeat(np.arange(model.nv), model.M_rownnz)
+        cols = np.asarray(model.M_colind)
+        self._blocks = []  # per arm: (entries of M in the tree block, their rows, cols), pick
         for k in range(2):
             dofs = np.asarray(arm_dofs[7 * k : 7 * k + 7])
             tree = np.flatnonzero(model.dof_treeid == model.dof_treeid[dofs[0]])
-            self.trees.append(tree)
-            self.pick.append(np.searchsorted(tree, dofs))
+            where = np.full(model.nv, -1)
+            where[tree] = np.arange(tree.size)
+            inside = (where[rows] >= 0) & (where[cols] >= 0)
+            entries = np.flatnonzero(inside)
+            self._blocks.append(
+                (
+                    entries,
+                    where[rows[entries]],
+                    where[cols[entries]],
+                    tree.size,
+                    np.searchsorted(tree, dofs),
+                )
+            )
 
     def inverse(self, m_csr: np.ndarray) -> np.ndarray:
         """``m_csr`` (..., nM) → (..., 2, 7, 7)."""
         lead = m_csr.shape[:-1]
-        dense = np.zeros((*lead, self._nv, self._nv))
-        dense[..., self._rows, self._cols] = m_csr
-        dense[..., self._cols, self._rows] = m_csr
         out = np.empty((*lead, 2, 7, 7))
-        for k, (tree, pick) in enumerate(zip(self.trees, self.pick, strict=True)):
-            inv = np.linalg.inv(dense[..., tree[:, None], tree[None, :]])
+        for k, (entries, r, c, size, pick) in enumerate(self._blocks):
+            block = np.zeros((*lead, size, size))
+            vals = m_csr[..., entries]
+            block[..., r, c] = vals
+            block[..., c, r] = vals
+            inv = np.linalg.inv(block)
             out[..., k, :, :] = inv[..., pick[:, None], pick[None, :]]
         return out
 

@@ -170,15 +170,11 @@ class TeleopSim:
         bound_ff = bool(tau_ff.any())
         for k in range(self.substeps):
             if bound_ff:
-                if k == 0:  # the inertia of the current pose (forward_kinematics set cinert)
-                    mujoco.mj_crb(m, d)
+                if k == 0:  # the inertia of the pose at the tick's start, for its substeps
+                    mujoco.mj_crb(m, d)  # (forward_kinematics set cinert)
+                    inv_inertia = self._arm_inertia.inverse(d.M)
                 tau = bound_feedforward(
-                    tau_ff,
-                    d.qvel[ix.dof],
-                    self._arm_inertia.inverse(d.M),  # of the last forward pass
-                    TORQUE_LIMITS,
-                    self.max_joint_speed,
-                    h,
+                    tau_ff, d.qvel[ix.dof], inv_inertia, TORQUE_LIMITS, self.max_joint_speed, h
                 )
                 d.ctrl[ix.act_ff] = tau + self.kd * rate
             if forces_on:

@@ -335,6 +335,7 @@ class BatchScene:
             for x, v in zip(self._late, (start, rate, tau_ff), strict=True):
                 x[full] = v[full]
         acc = np.zeros((self.n, self.model.nv))
+        inv_inertia = None
         for s in range(self.substeps):
             # The command reaches row r's motors at substep latency[r] (0: at once); until
             # then that row's previous command keeps ramping.
@@ -346,7 +347,9 @@ class BatchScene:
                 if now.size:
                     self._write_command(now, start[now], rate[now], tau_ff[now])
             if self._cur_tau.any():
-                self._bound_feedforward()
+                if inv_inertia is None:  # at the tick's start: its pose, for its substeps
+                    inv_inertia = self._arm_inertia.inverse(self.mass_matrix)
+                self._bound_feedforward(inv_inertia)
             if forces_on:
                 self._apply_forces(self.t + s * self.h)
             last = s == self.substeps - 1
@@ -371,13 +374,14 @@ class BatchScene:
         self._cur_tau[rows] = tau
         self._cur_rate[rows] = rate
 
-    def _bound_feedforward(self) -> None:
-        """TeleopSim's per-substep τ_ff speed bound, for every row, from the velocities now."""
+    def _bound_feedforward(self, inv_inertia: np.ndarray) -> None:
+        """TeleopSim's per-substep τ_ff speed bound, for every row, from the velocities now and
+        the arms' inverse inertia ``inv_inertia`` (n, 2, 7, 7)."""
         ix = self.index
         tau = bound_feedforward(
             self._cur_tau,
             self.qvel[:, ix.dof],
-            self._arm_inertia.inverse(self.mass_matrix),
+            inv_inertia,
             TORQUE_LIMITS,
             self.max_joint_speed,
             self.h,

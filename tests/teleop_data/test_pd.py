@@ -8,7 +8,7 @@ The law at every physics substep k of a control tick (DESIGN §5, teleop_data.si
 With MuJoCo's default ``actearly=false`` the force at a step uses ``data.act`` before that step
 integrates it, hence ``k·h`` (not ``(k+1)·h``). ``b`` is the safety layer's τ_ff speed bound
 (:func:`teleop_data.safety.bound_feedforward`) from the velocities at the substep and the inertia
-of the last forward pass.
+of the pose at the tick's start.
 """
 
 from __future__ import annotations
@@ -63,13 +63,9 @@ def replicate_tick(
         if tau_ff.any():
             if k == 0:
                 mujoco.mj_crb(m, data)
+                inv = inertia.inverse(data.M)
             ff = bound_feedforward(
-                tau_ff,
-                data.qvel[ix.dof],
-                inertia.inverse(data.M),
-                TORQUE_LIMITS,
-                sim.max_joint_speed,
-                h,
+                tau_ff, data.qvel[ix.dof], inv, TORQUE_LIMITS, sim.max_joint_speed, h
             )
             data.ctrl[ix.act_ff] = ff + sim.kd * rate
         mujoco.mj_forward(m, data)
