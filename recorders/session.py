@@ -487,6 +487,7 @@ class RecordSession:
             "seed": str(seed),
             "model_hash": mhash,
             "layout": _json(layout),
+            "dynamics": _json(ctx.sim.dynamics()),  # privileged.dynamics by name (recorded)
             "started_at": started_at,
             **ctx.common,
         }
