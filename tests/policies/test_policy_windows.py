@@ -112,3 +112,28 @@ def test_window_step_without_a_bound_dataset_says_how_to_fix(synthetic_meta) -> 
     # A rollout batch (no index) passes through the window step untouched.
     out = pre({k: v for k, v in b.items() if k != "action"})
     assert out["observation.state"].shape == (1, 28)
+
+
+def test_a_saved_pipeline_with_the_window_step_loads_in_a_fresh_process(
+    synthetic_meta, tmp_path: Path
+) -> None:
+    """Rollout loads a checkpoint's preprocessor by registry name: importing the plugin alone
+    must register ``teleop_lstm_windows`` (a fresh interpreter, nothing else imported)."""
+    import subprocess
+    import sys
+
+    from lerobot.policies.factory import make_pre_post_processors
+
+    pre, _ = make_pre_post_processors(make_config(), dataset_stats=synthetic_meta.stats)
+    assert type(pre.steps[0]).__name__ == "TeleopWindowStep"
+    pre.save_pretrained(tmp_path)
+    code = (
+        "import lerobot_policy_teleop_lstm\n"
+        "from lerobot.processor import PolicyProcessorPipeline\n"
+        f"p = PolicyProcessorPipeline.from_pretrained({str(tmp_path)!r}, "
+        "config_filename='policy_preprocessor.json')\n"
+        "print(type(p.steps[0]).__name__)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().splitlines()[-1] == "TeleopWindowStep"
