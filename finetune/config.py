@@ -1,0 +1,371 @@
+"""Typed configuration of a PPO fine-tuning run (``finetune-ppo``).
+
+One dataclass per concern, each field documented with its unit; every value is validated in
+``__post_init__`` and a bad one is refused with a message naming the field and the value. The
+whole :class:`FinetuneConfig` is saved as JSON beside every checkpoint
+(``finetune_config.json``) and read back by ``--resume``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from teleop_data.contract import TASKS
+
+ENV_KINDS: tuple[str, ...] = ("auto", "vector", "standin")
+BACKENDS: tuple[str, ...] = ("process", "ray")
+
+
+def _positive_int(owner: str, name: str, v: Any, minimum: int = 1) -> None:
+    if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
+        raise ValueError(f"{owner}.{name} must be an integer ≥ {minimum}, got {v!r}")
+
+
+def _finite(
+    owner: str,
+    name: str,
+    v: Any,
+    lo: float | None = None,
+    hi: float | None = None,
+    open_lo: bool = False,
+) -> None:
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    if ok and lo is not None:
+        ok = v > lo if open_lo else v >= lo
+    if ok and hi is not None:
+        ok = v <= hi
+    if not ok:
+        lo_s = "" if lo is None else (f"> {lo}" if open_lo else f"≥ {lo}")
+        hi_s = "" if hi is None else f"≤ {hi}"
+        rng = " and ".join(s for s in (lo_s, hi_s) if s)
+        raise ValueError(
+            f"{owner}.{name} must be a finite number{' ' + rng if rng else ''}, got {v!r}"
+        )
+
+
+def _choice(owner: str, name: str, v: Any, valid: tuple[str, ...]) -> None:
+    if v not in valid:
+        raise ValueError(f"{owner}.{name} must be one of {', '.join(valid)}, got {v!r}")
+
+
+def resolve_tasks(tasks: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """``"all"``, one task name, a comma-separated list or a sequence → a tuple of task names;
+    raises ValueError naming the unknown ones and listing the valid names."""
+    if isinstance(tasks, str):
+        names = list(TASKS) if tasks == "all" else [t.strip() for t in tasks.split(",") if t]
+    else:
+        names = list(tasks)
+    bad = [t for t in names if t not in TASKS]
+    if not names or bad:
+        raise ValueError(
+            f"EnvConfig.tasks: unknown task(s) {bad or names!r}; valid: all, {', '.join(TASKS)}"
+        )
+    return tuple(names)
+
+
+@dataclass
+class EnvConfig:
+    """Which batched environment collects experience, and how many slots."""
+
+    kind: str = "auto"
+    """``auto`` (``teleop_data.vec_env.G1TeleopVecEnv`` if importable, else ``standin``),
+    ``vector`` (the batched env, required) or ``standin`` (the adapter over G1TeleopEnv)."""
+    tasks: tuple[str, ...] = TASKS
+    """Tasks of the slots: slot k runs ``tasks[k % len(tasks)]`` (``"all"`` = every task)."""
+    num_envs: int = 16
+    """Environment slots in all (split evenly over the rollout workers)."""
+    randomization: bool = True
+    """Domain randomisation as the batched env's ``RandomizationConfig`` default-on ranges
+    (the stand-in env has none and ignores it, saying so once)."""
+
+    def __post_init__(self) -> None:
+        _choice("EnvConfig", "kind", self.kind, ENV_KINDS)
+        self.tasks = resolve_tasks(self.tasks)
+        _positive_int("EnvConfig", "num_envs", self.num_envs)
+        if not isinstance(self.randomization, bool):
+            raise ValueError(
+                f"EnvConfig.randomization must be true or false, got {self.randomization!r}"
+            )
+
+
+@dataclass
+class RolloutConfig:
+    """How experience is collected per iteration."""
+
+    steps_per_env: int = 128
+    """Control ticks (50 Hz) per slot per iteration; an iteration has num_envs × this steps."""
+    workers: int = 1
+    """Rollout workers (processes or Ray actors); 1 runs in the learner's process."""
+    backend: str = "process"
+    """``process`` (multiprocessing, spawn) or ``ray`` (Ray actors; ``pip install .[ray]``)."""
+    seed: int = 0
+    """Base seed: slot k's first episode uses seed + k; action noise per iteration from it."""
+
+    def __post_init__(self) -> None:
+        _positive_int("RolloutConfig", "steps_per_env", self.steps_per_env, 2)
+        _positive_int("RolloutConfig", "workers", self.workers)
+        _choice("RolloutConfig", "backend", self.backend, BACKENDS)
+        _positive_int("RolloutConfig", "seed", self.seed, 0)
+
+
+@dataclass
+class ActorConfig:
+    """The actor (the BC policy itself) and its optimiser."""
+
+    std_q_rad: float = 0.02
+    """Initial exploration std of the joint targets, rad (converted to normalised units through
+    the BC action scales)."""
+    std_tau_nm: float = 0.5
+    """Initial exploration std of the feed-forward torques, N·m."""
+    lr: float = 2e-5
+    """Initial actor learning rate (Adam); moved by the adaptive-KL schedule."""
+    lr_min: float = 1e-6
+    """Lower bound of the adaptive-KL learning rate."""
+    lr_max: float = 1e-4
+    """Upper bound of the adaptive-KL learning rate."""
+    kl_target: float = 0.01
+    """Target KL(old ‖ new) per step (nats): lr ÷ 1.5 above 2× target, × 1.5 below ½ target."""
+    kl_stop: float = 0.04
+    """Hard stop: the actor takes no more minibatch steps this iteration once KL exceeds it."""
+    clip: float = 0.2
+    """PPO ratio clip ε."""
+    entropy_coef: float = 0.0
+    """Entropy bonus weight (masked dimensions only)."""
+    bc_pull: float = 0.5
+    """Initial weight of the KL(π ‖ π_BC) pull towards the frozen BC policy."""
+    bc_pull_decay_frac: float = 0.5
+    """The pull decays linearly to 0 by this fraction of the run's steps."""
+    max_grad_norm: float = 1.0
+    """Gradient-norm clip of the actor's update."""
+
+    def __post_init__(self) -> None:
+        for n in ("std_q_rad", "std_tau_nm", "lr_min", "lr_max", "kl_target", "kl_stop"):
+            _finite("ActorConfig", n, getattr(self, n), 0.0, open_lo=True)
+        _finite("ActorConfig", "lr", self.lr, 0.0)
+        if not self.lr_min <= self.lr_max:
+            raise ValueError(f"ActorConfig.lr_min ({self.lr_min}) must be ≤ lr_max ({self.lr_max})")
+        if self.lr > 0 and not self.lr_min <= self.lr <= self.lr_max:
+            raise ValueError(
+                f"ActorConfig.lr must be 0 (frozen actor: the BC control run) or in "
+                f"[lr_min, lr_max] = [{self.lr_min}, {self.lr_max}], got {self.lr}"
+            )
+        if self.kl_stop <= self.kl_target:
+            raise ValueError(
+                f"ActorConfig.kl_stop ({self.kl_stop}) must exceed kl_target ({self.kl_target})"
+            )
+        _finite("ActorConfig", "clip", self.clip, 0.0, 1.0, open_lo=True)
+        for n in ("entropy_coef", "bc_pull", "max_grad_norm"):
+            _finite("ActorConfig", n, getattr(self, n), 0.0)
+        _finite(
+            "ActorConfig", "bc_pull_decay_frac", self.bc_pull_decay_frac, 0.0, 1.0, open_lo=True
+        )
+
+
+@dataclass
+class CriticConfig:
+    """The asymmetric critic (own MLP over actor obs + privileged values) and its warm-up."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the value MLP (ELU, LayerNorm after the first)."""
+    lr: float = 1e-3
+    """Critic learning rate (Adam)."""
+    warmup_explained_variance: float = 0.5
+    """The actor stays frozen until the critic's explained variance reaches this."""
+    warmup_max_iterations: int = 50
+    """…or for at most this many iterations (0: no warm-up)."""
+    max_grad_norm: float = 1.0
+    """Gradient-norm clip of the critic's update."""
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(self.hidden)
+        if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
+            raise ValueError(
+                f"CriticConfig.hidden must be a non-empty list of sizes ≥ 1, got {self.hidden!r}"
+            )
+        _finite("CriticConfig", "lr", self.lr, 0.0, open_lo=True)
+        _finite("CriticConfig", "warmup_explained_variance", self.warmup_explained_variance, hi=1.0)
+        _positive_int("CriticConfig", "warmup_max_iterations", self.warmup_max_iterations, 0)
+        _finite("CriticConfig", "max_grad_norm", self.max_grad_norm, 0.0)
+
+
+@dataclass
+class PPOConfig:
+    """Returns, advantages and the update's schedule."""
+
+    gamma: float = 0.99
+    """Discount per 50 Hz tick (0.99: a horizon of ~2 s)."""
+    lam: float = 0.95
+    """GAE λ."""
+    epochs: int = 2
+    """Passes over each rollout."""
+    minibatches: int = 4
+    """Minibatches per epoch (of sequences)."""
+    sequence_length: int = 32
+    """Longest training sequence (ticks): rollouts split at episode ends and every this many
+    ticks; the actor's carry is stored at each piece's start."""
+    normalize_advantages: bool = True
+    """Standardise advantages per minibatch (over valid, engaged steps)."""
+
+    def __post_init__(self) -> None:
+        _finite("PPOConfig", "gamma", self.gamma, 0.0, 1.0)
+        _finite("PPOConfig", "lam", self.lam, 0.0, 1.0)
+        _positive_int("PPOConfig", "epochs", self.epochs)
+        _positive_int("PPOConfig", "minibatches", self.minibatches)
+        _positive_int("PPOConfig", "sequence_length", self.sequence_length, 2)
+
+
+@dataclass
+class RewardConfig:
+    """Weights of the reward terms (see :mod:`finetune.rewards`; each term is ≤ 0 except
+    success, so every weight is ≥ 0)."""
+
+    tracking_position: float = 20.0
+    """Per m of mean palm position error of the engaged hands."""
+    tracking_orientation: float = 2.0
+    """Per rad of mean palm orientation error of the engaged hands."""
+    joint_acceleration: float = 1e-3
+    """Per (rad/s²)² of mean squared true joint acceleration."""
+    joint_jerk: float = 1e-7
+    """Per (rad/s³)² of mean squared true joint jerk."""
+    torque: float = 0.1
+    """Per unit of mean squared motor torque ÷ torque limit."""
+    imitation: float = 0.05
+    """Per unit of mean squared distance (normalised action units) to the frozen BC action."""
+    success: float = 10.0
+    """Once, at the tick the task's success condition is first met."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _finite("RewardConfig", f.name, getattr(self, f.name), 0.0)
+
+
+@dataclass
+class CurriculumConfig:
+    """Per-episode force level α ∈ [0, 1] (``forces.py`` α mode) for each slot."""
+
+    zero_stage_frac: float = 0.05
+    """α = 0 for this first fraction of the run's steps."""
+    alpha_start: float = 0.1
+    """Every slot's level when the zero stage ends."""
+    step_up: float = 0.05
+    """Level increase after an episode with tracking error below ``error_up_m``."""
+    step_down: float = 0.05
+    """Level decrease after an episode with tracking error above ``error_down_m``."""
+    error_up_m: float = 0.03
+    """Mean engaged palm position error (m) under which the level goes up."""
+    error_down_m: float = 0.06
+    """Mean engaged palm position error (m) over which the level goes down."""
+    floor_full_frac: float = 2.0 / 3.0
+    """The level's floor grows linearly from 0 (end of the zero stage) to 1 at this fraction."""
+
+    def __post_init__(self) -> None:
+        _finite("CurriculumConfig", "zero_stage_frac", self.zero_stage_frac, 0.0, 1.0)
+        for n in ("alpha_start", "step_up", "step_down"):
+            _finite("CurriculumConfig", n, getattr(self, n), 0.0, 1.0)
+        for n in ("error_up_m", "error_down_m"):
+            _finite("CurriculumConfig", n, getattr(self, n), 0.0, open_lo=True)
+        if self.error_up_m > self.error_down_m:
+            raise ValueError(
+                f"CurriculumConfig.error_up_m ({self.error_up_m}) must be ≤ "
+                f"error_down_m ({self.error_down_m})"
+            )
+        _finite("CurriculumConfig", "floor_full_frac", self.floor_full_frac, 0.0, 1.0, open_lo=True)
+        if self.floor_full_frac <= self.zero_stage_frac:
+            raise ValueError(
+                f"CurriculumConfig.floor_full_frac ({self.floor_full_frac}) must "
+                f"exceed zero_stage_frac ({self.zero_stage_frac})"
+            )
+
+
+@dataclass
+class FinetuneConfig:
+    """A whole run: the BC policy, the length, the output, and every part's settings."""
+
+    policy: str = ""
+    """The BC ``teleop_lstm`` ``pretrained_model`` folder to fine-tune."""
+    steps: int = 100_000
+    """Environment steps (ticks over all slots) to train for."""
+    out: str = ""
+    """Output folder: checkpoints/<step>/pretrained_model (+ last), train_log.jsonl."""
+    checkpoint_every: int = 10
+    """Iterations between checkpoints (the last iteration always writes one)."""
+    torch_threads: int = 1
+    """torch threads of the learner (and of each rollout worker)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.policy, str) or not self.policy:
+            raise ValueError(
+                "FinetuneConfig.policy must name a teleop_lstm pretrained_model "
+                f"folder, got {self.policy!r}"
+            )
+        if not isinstance(self.out, str) or not self.out:
+            raise ValueError(f"FinetuneConfig.out must name an output folder, got {self.out!r}")
+        _positive_int("FinetuneConfig", "steps", self.steps)
+        _positive_int("FinetuneConfig", "checkpoint_every", self.checkpoint_every)
+        _positive_int("FinetuneConfig", "torch_threads", self.torch_threads)
+        if self.env.num_envs % self.rollout.workers:
+            raise ValueError(
+                f"EnvConfig.num_envs ({self.env.num_envs}) must be a multiple of "
+                f"RolloutConfig.workers ({self.rollout.workers})"
+            )
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Environment steps collected per iteration (all slots)."""
+        return self.env.num_envs * self.rollout.steps_per_env
+
+    @property
+    def iterations(self) -> int:
+        """Iterations of the run (the last may overshoot ``steps`` by < one iteration)."""
+        return -(-self.steps // self.steps_per_iteration)
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FinetuneConfig:
+        """The inverse of :meth:`to_dict`; unknown keys are refused with their names."""
+        sections = {
+            "env": EnvConfig,
+            "rollout": RolloutConfig,
+            "actor": ActorConfig,
+            "critic": CriticConfig,
+            "ppo": PPOConfig,
+            "reward": RewardConfig,
+            "curriculum": CurriculumConfig,
+        }
+        top = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - top)
+        if unknown:
+            raise ValueError(f"FinetuneConfig: unknown keys {unknown}; valid: {sorted(top)}")
+        kw: dict[str, Any] = {}
+        for k, v in d.items():
+            if k in sections:
+                sec = sections[k]
+                names = {f.name for f in fields(sec)}
+                bad = sorted(set(v) - names)
+                if bad:
+                    raise ValueError(f"{sec.__name__}: unknown keys {bad}; valid: {sorted(names)}")
+                kw[k] = sec(**v)
+            else:
+                kw[k] = v
+        return cls(**kw)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> FinetuneConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))

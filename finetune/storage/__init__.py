@@ -1,0 +1,1 @@
+"""Rollout storage of PPO fine-tuning."""

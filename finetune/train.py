@@ -1,0 +1,293 @@
+"""The learner: one process that alternates rollout collection and the PPO update.
+
+Per iteration: curriculum levels → collect (the backend's workers) → critic normaliser update
+→ values, bootstraps, GAE → sequences → PPO update (critic only while it warms up) → one JSON
+log line → a checkpoint every ``checkpoint_every`` iterations and at the end
+(:mod:`finetune.checkpoint`). ``resume=True`` continues from ``checkpoints/last``: learner
+state, optimisers, curriculum and RNG are restored exactly; the environments restart with
+fresh episodes (a MuJoCo episode in flight is not checkpointed).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from finetune import checkpoint as ckpt
+from finetune.actor_critic import Actor, Critic, Normaliser, load_pretrained
+from finetune.algorithms.ppo import PPO, explained_variance, gae, next_values_of
+from finetune.config import FinetuneConfig
+from finetune.curriculum import Curriculum
+from finetune.rewards import TERMS
+from finetune.rollout import RolloutRequest, make_backend, worker_specs
+from finetune.storage.rollout_storage import Trajectories, build_sequences
+
+LOG_NAME = "train_log.jsonl"
+
+
+class Learner:
+    """Actor, critic, PPO, curriculum and counters of a run."""
+
+    def __init__(self, cfg: FinetuneConfig, policy_dir: Path, init_std: bool = True) -> None:
+        self.cfg = cfg
+        policy, self.pre, self.post = load_pretrained(policy_dir)
+        self.norm = Normaliser.from_processors(self.pre, self.post)
+        self.actor = Actor(policy, self.norm)
+        if init_std:  # a resumed actor keeps its learned std
+            self.actor.init_std(cfg.actor.std_q_rad, cfg.actor.std_tau_nm)
+        policy.train()
+        self.critic = Critic(cfg.critic.hidden)
+        self.ppo = PPO(self.actor, self.critic, cfg.ppo, cfg.actor, cfg.critic)
+        self.curriculum = Curriculum(cfg.curriculum, cfg.env.num_envs)
+        self.gen = torch.Generator().manual_seed(cfg.rollout.seed)
+        self.iteration = 0
+        self.steps = 0
+        self.warmup_done = cfg.critic.warmup_max_iterations == 0
+        self.warmup_iterations = 0
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "critic": self.critic.state_dict(),
+            "ppo": self.ppo.state_dict(),
+            "curriculum": self.curriculum.state_dict(),
+            "generator": self.gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "warmup_done": self.warmup_done,
+            "warmup_iterations": self.warmup_iterations,
+        }
+
+    def load(self, folder: Path) -> None:
+        """Restore from a checkpoint folder (its actor weights were loaded as the policy)."""
+        state, train_state = ckpt.load_state(folder)
+        self.critic.load_state_dict(state["critic"])
+        self.ppo.load_state_dict(state["ppo"])
+        self.curriculum.load_state_dict(state["curriculum"])
+        self.gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.warmup_done = bool(state["warmup_done"])
+        self.warmup_iterations = int(state["warmup_iterations"])
+        self.iteration = int(train_state["iteration"])
+        self.steps = int(train_state["steps"])
+
+    def actor_weights(self) -> dict[str, np.ndarray]:
+        return {
+            k: v.detach().cpu().numpy().copy() for k, v in self.actor.policy.state_dict().items()
+        }
+
+    # ------------------------------------------------------------------ one iteration
+    def advantages(self, traj: Trajectories) -> tuple[np.ndarray, ...]:
+        """Values, GAE advantages and returns (T, N) of a rollout (critic normaliser first
+        updated with its inputs)."""
+        self.critic.norm.update(torch.from_numpy(traj.critic_obs))
+        with torch.no_grad():
+            v = self.critic(torch.from_numpy(traj.critic_obs)).double().numpy()
+            vf = self.critic(torch.from_numpy(traj.final_critic_obs)).double().numpy()
+            vl = self.critic(torch.from_numpy(traj.last_critic_obs)).double().numpy()
+        nxt = next_values_of(v, vf, vl, traj.terminated, traj.truncated)
+        adv, ret = gae(
+            traj.reward,
+            v,
+            nxt,
+            traj.terminated,
+            traj.truncated,
+            self.cfg.ppo.gamma,
+            self.cfg.ppo.lam,
+        )
+        return v, adv, ret
+
+    def bc_pull(self, progress: float) -> float:
+        a = self.cfg.actor
+        return a.bc_pull * max(0.0, 1.0 - progress / a.bc_pull_decay_frac)
+
+    def update(self, traj: Trajectories, progress: float) -> dict[str, Any]:
+        v, adv, ret = self.advantages(traj)
+        ev = explained_variance(v.ravel(), ret.ravel())
+        if not self.warmup_done:
+            self.warmup_iterations += 1
+            if (np.isfinite(ev) and ev >= self.cfg.critic.warmup_explained_variance) or (
+                self.warmup_iterations > self.cfg.critic.warmup_max_iterations
+            ):
+                self.warmup_done = True
+        batch = build_sequences(traj, self.actor.policy, adv, ret, v)
+        stats = self.ppo.update(batch, self.warmup_done, self.bc_pull(progress), self.gen)
+        return {
+            "explained_variance": ev,
+            "critic_warmup": not self.warmup_done,
+            "bc_pull": self.bc_pull(progress),
+            "sequences": int(batch.valid.shape[0]),
+            "value_mean": float(v.mean()),
+            "return_mean": float(ret.mean()),
+            **vars(stats),
+        }
+
+
+def iteration_record(traj: Trajectories, weights: dict[str, float]) -> dict[str, Any]:
+    """The rollout part of a log line: reward terms, episodes, tracking, α."""
+    engaged = traj.active.any(-1)
+    rec: dict[str, Any] = {"reward_mean": float(traj.reward.mean())}
+    for k in TERMS:
+        raw = traj.reward_terms[k]
+        rec[f"reward/{k}"] = float(raw.mean())
+        rec[f"reward_weighted/{k}"] = float(weights[k] * raw.mean())
+    track = -traj.reward_terms["tracking_position"]
+    rec["tracking_position_m"] = float(track[engaged].mean()) if engaged.any() else None
+    ori = -traj.reward_terms["tracking_orientation"]
+    rec["tracking_orientation_rad"] = float(ori[engaged].mean()) if engaged.any() else None
+    eps = traj.episodes
+    rec["episodes"] = len(eps)
+    rec["success_rate"] = float(np.mean([e["success"] for e in eps])) if eps else None
+    for task in sorted({e["task"] for e in eps}):
+        rec[f"success/{task}"] = float(np.mean([e["success"] for e in eps if e["task"] == task]))
+    rec["episode_return_mean"] = float(np.mean([e["return"] for e in eps])) if eps else None
+    rec["episode_length_mean"] = float(np.mean([e["length"] for e in eps])) if eps else None
+    lv = traj.levels
+    rec["alpha"] = {
+        "mean": float(lv.mean()),
+        "min": float(lv.min()),
+        "max": float(lv.max()),
+        "p10": float(np.quantile(lv, 0.1)),
+        "p50": float(np.median(lv)),
+        "p90": float(np.quantile(lv, 0.9)),
+    }
+    rec["alpha_episodes_mean"] = float(np.mean([e["alpha"] for e in eps])) if eps else None
+    return rec
+
+
+def train(cfg: FinetuneConfig, resume: bool = False, quiet: bool = False) -> Path:
+    """Run (or continue) the fine-tuning described by ``cfg``; returns the last checkpoint."""
+    torch.set_num_threads(cfg.torch_threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if resume:
+        last = ckpt.last_checkpoint(out)
+        ref = out / "reference" / "pretrained_model"
+        learner = Learner(cfg, last / "pretrained_model", init_std=False)
+        learner.load(last)
+        ckpt.truncate_log(out / LOG_NAME, learner.iteration - 1)
+    else:
+        if ckpt.checkpoints_dir(out).exists():
+            raise FileExistsError(
+                f"{out} already holds checkpoints: continue it with --resume "
+                f"{out}, or choose another --out"
+            )
+        ref = ckpt.copy_reference(cfg.policy, out)
+        learner = Learner(cfg, ref)
+    cfg.save(out / "finetune_config.json")
+    backend = make_backend(
+        cfg.rollout.backend,
+        worker_specs(
+            cfg.env.num_envs,
+            cfg.rollout.workers,
+            policy_dir=str(ref),
+            env_kind=cfg.env.kind,
+            tasks=cfg.env.tasks,
+            randomization=cfg.env.randomization,
+            reward_weights=vars(cfg.reward),
+            curriculum=cfg.curriculum,
+            steps_per_env=cfg.rollout.steps_per_env,
+            sequence_length=cfg.ppo.sequence_length,
+            std_q_rad=cfg.actor.std_q_rad,
+            std_tau_nm=cfg.actor.std_tau_nm,
+            torch_threads=cfg.torch_threads,
+            need_bc=cfg.reward.imitation > 0 or cfg.actor.bc_pull > 0,
+        ),
+    )
+    bar = tqdm(
+        total=cfg.steps,
+        initial=min(learner.steps, cfg.steps),
+        unit="step",
+        dynamic_ncols=True,
+        disable=quiet,
+        desc="finetune-ppo",
+    )
+    last_folder = None
+    first = True
+    try:
+        with (out / LOG_NAME).open("a") as log:
+            while learner.iteration < cfg.iterations:
+                rec = run_iteration(learner, backend, first)
+                first = False
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
+                bar.update(min(learner.steps, cfg.steps) - bar.n)
+                bar.set_postfix_str(_postfix(rec))
+                if learner.iteration % cfg.checkpoint_every == 0 or (
+                    learner.iteration == cfg.iterations
+                ):
+                    last_folder = save(learner, out)
+    finally:
+        bar.close()
+        backend.close()
+    return last_folder or ckpt.last_checkpoint(out)
+
+
+def run_iteration(learner: Learner, backend: Any, first: bool) -> dict[str, Any]:
+    cfg = learner.cfg
+    progress = learner.steps / cfg.steps
+    levels = learner.curriculum.begin_iteration(progress)
+    seed = cfg.rollout.seed
+    req = RolloutRequest(
+        weights=learner.actor_weights(),
+        levels=levels,
+        progress=progress,
+        noise_seed=seed * 7919 + learner.iteration,
+        reset_seed=seed + 1_000_003 * learner.iteration if first else None,
+    )
+    t0 = time.perf_counter()
+    traj = backend.collect(req)
+    t1 = time.perf_counter()
+    learner.curriculum.levels = traj.levels.copy()
+    upd = learner.update(traj, progress)
+    t2 = time.perf_counter()
+    n = traj.reward.size
+    learner.iteration += 1
+    learner.steps += n
+    rec = {
+        "iteration": learner.iteration,
+        "steps": learner.steps,
+        "progress": progress,
+        "rollout_s": t1 - t0,
+        "update_s": t2 - t1,
+        "steps_per_s": n / (t2 - t0),
+        "rollout_steps_per_s": n / (t1 - t0),
+    }
+    rec.update(iteration_record(traj, vars(cfg.reward)))
+    rec.update(upd)
+    std = learner.actor.physical_std()
+    rec["std_q_rad"] = float(std[:14].mean())
+    rec["std_tau_nm"] = float(std[14:].mean())
+    return rec
+
+
+def save(learner: Learner, out: Path) -> Path:
+    def write(tmp: Path) -> None:
+        ckpt.save_pretrained_folder(
+            learner.actor.policy, learner.pre, learner.post, tmp / "pretrained_model"
+        )
+        ckpt.save_state(
+            tmp, learner.state_dict(), {"iteration": learner.iteration, "steps": learner.steps}
+        )
+        learner.cfg.save(tmp / "finetune_config.json")
+
+    return ckpt.write_checkpoint(out, learner.steps, write)
+
+
+def _postfix(rec: dict[str, Any]) -> str:
+    def f(v: Any, fmt: str) -> str:
+        return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else fmt % v
+
+    track = rec["tracking_position_m"]
+    return (
+        f"{rec['steps_per_s']:.0f} st/s R {rec['reward_mean']:.3f} "
+        f"track {f(None if track is None else track * 1000, '%.1f')} mm "
+        f"α {rec['alpha']['mean']:.2f} KL {f(rec['kl'], '%.4f')} "
+        f"EV {f(rec['explained_variance'], '%.2f')}"
+        f"{' warm-up' if rec['critic_warmup'] else ''}"
+    )
