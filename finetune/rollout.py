@@ -83,7 +83,9 @@ class RolloutRequest:
 class RolloutWorker:
     """A batched env and the policies that act in it; see the module docstring."""
 
-    def __init__(self, spec: WorkerSpec) -> None:
+    def __init__(self, spec: WorkerSpec, env: Any = None) -> None:
+        """``env``: an already built batched env of ``spec.num_envs`` slots (else made from
+        ``spec``)."""
         torch.set_num_threads(spec.torch_threads)
         self.spec = spec
         policy, pre, post = load_pretrained(spec.policy_dir)
@@ -98,9 +100,11 @@ class RolloutWorker:
             self.bc = Actor(bc, self.norm)
         n = spec.num_envs
         slot_tasks = [spec.tasks[(spec.first_slot + k) % len(spec.tasks)] for k in range(n)]
-        self.env = make_vec_env(
-            spec.env_kind, n, tuple(slot_tasks), spec.randomization, nthread=spec.torch_threads
-        )
+        if env is None:
+            env = make_vec_env(
+                spec.env_kind, n, tuple(slot_tasks), spec.randomization, nthread=spec.torch_threads
+            )
+        self.env = env
         self.levels = np.zeros(n)
         self._obs: dict[str, np.ndarray] | None = None
 

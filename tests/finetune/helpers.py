@@ -54,3 +54,86 @@ def make_tiny_policy_folder(path: Path, seed: int = 0, **overrides) -> Path:
     pre.save_pretrained(path)
     post.save_pretrained(path)
     return path
+
+
+class FakeVecEnv:
+    """A fast stand-in of the batched-env interface with short episodes (tests of the rollout
+    bookkeeping only: no physics). Episode lengths cycle through ``lengths``; an episode ends
+    terminated when its length is even, truncated when odd. Observations are seeded noise
+    around a home pose; ``active`` alternates per arm every 3 ticks."""
+
+    def __init__(self, num_envs: int, lengths: tuple[int, ...] = (5, 8, 11, 6)) -> None:
+        self.num_envs = num_envs
+        self.lengths = lengths
+        self.alpha_next = np.zeros(num_envs)
+        self.alpha = np.zeros(num_envs)
+
+    def set_alpha(self, alpha: np.ndarray) -> None:
+        self.alpha_next = np.asarray(alpha, dtype=float).copy()
+
+    def _obs(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        n = len(rows)
+        vr = np.zeros((n, 2, 7))
+        vr[..., :3] = [0.3, 0.2, 0.1] + 0.02 * self.rng.normal(size=(n, 2, 3))
+        q = self.rng.normal(size=(n, 2, 4))
+        vr[..., 3:] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        task = np.zeros((n, 6))
+        task[:, 0] = 1.0
+        task[:, 5] = 1.0
+        return {
+            "observation.vr": vr.reshape(n, 14).astype(np.float32),
+            "observation.state": self.rng.normal(0.0, 0.3, (n, 28)).astype(np.float32),
+            "observation.task": task.astype(np.float32),
+            "observation.environment_state": np.zeros((n, 16), np.float32),
+        }
+
+    def _info(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        n = len(rows)
+        t = self.t[rows]
+        active = np.stack([(t // 3) % 2 == 0, (t // 3) % 3 != 1], axis=1)
+        return {
+            "privileged.wrench": self.rng.normal(size=(n, 12)),
+            "privileged.hand_pose": self.rng.normal(0.0, 0.1, (n, 14)),
+            "privileged.dynamics": np.ones((n, 8)),
+            "active": active,
+            "success": t > 4,
+            "target_pose": self.rng.normal(0.0, 0.1, (n, 14)),
+            "q": self.rng.normal(0.0, 0.3, (n, 14)),
+            "qd": self.rng.normal(0.0, 0.1, (n, 14)),
+            "tau": self.rng.normal(0.0, 1.0, (n, 14)),
+            "held": np.zeros(n, bool),
+            "alpha": self.alpha[rows].copy(),
+            "time_left_s": 1.0 - 0.02 * t,
+            "episode_seed": np.zeros(n, np.int64),
+            "task_index": np.zeros(n, np.int64),
+            "elapsed_steps": t.astype(np.int64),
+        }
+
+    def reset(self, seed=None, options=None):
+        self.rng = np.random.default_rng(seed)
+        if options and "alpha" in options:
+            self.set_alpha(options["alpha"])
+        self.t = np.zeros(self.num_envs, dtype=np.int64)
+        self.ep = np.arange(self.num_envs)
+        self.alpha = self.alpha_next.copy()
+        rows = np.arange(self.num_envs)
+        return self._obs(rows), self._info(rows)
+
+    def step(self, actions):
+        assert actions.shape == (self.num_envs, 28) and np.isfinite(actions).all()
+        self.t += 1
+        rows = np.arange(self.num_envs)
+        length = np.array([self.lengths[e % len(self.lengths)] for e in self.ep])
+        done = self.t >= length
+        term = done & (length % 2 == 0)
+        trunc = done & ~term
+        final_obs, final_info = self._obs(rows), self._info(rows)
+        self.ep[done] += self.num_envs
+        self.t[done] = 0
+        self.alpha[done] = self.alpha_next[done]
+        obs, info = self._obs(rows), self._info(rows)
+        info["final_obs"], info["final_info"], info["_final"] = final_obs, final_info, done
+        return obs, -np.ones(self.num_envs), term, trunc, info
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,65 @@
+"""The run configuration: defaults valid, bad values refused by name, JSON round trip."""
+
+from __future__ import annotations
+
+import pytest
+
+from finetune.config import (
+    ActorConfig,
+    CriticConfig,
+    CurriculumConfig,
+    EnvConfig,
+    FinetuneConfig,
+    PPOConfig,
+    RewardConfig,
+    RolloutConfig,
+)
+from teleop_data.contract import TASKS
+
+
+@pytest.mark.parametrize(
+    ("cls", "kw", "match"),
+    [
+        (EnvConfig, {"kind": "gpu"}, "EnvConfig.kind.*auto, vector, standin"),
+        (EnvConfig, {"tasks": "dance"}, "EnvConfig.tasks.*dance"),
+        (EnvConfig, {"num_envs": 0}, "EnvConfig.num_envs"),
+        (RolloutConfig, {"backend": "mpi"}, "RolloutConfig.backend.*process, ray"),
+        (RolloutConfig, {"steps_per_env": 1}, "RolloutConfig.steps_per_env"),
+        (ActorConfig, {"lr": 1.0}, "ActorConfig.lr"),
+        (ActorConfig, {"kl_stop": 0.001}, "ActorConfig.kl_stop"),
+        (ActorConfig, {"std_q_rad": -0.1}, "ActorConfig.std_q_rad"),
+        (ActorConfig, {"clip": float("nan")}, "ActorConfig.clip"),
+        (CriticConfig, {"hidden": []}, "CriticConfig.hidden"),
+        (PPOConfig, {"gamma": 1.5}, "PPOConfig.gamma"),
+        (PPOConfig, {"sequence_length": 1}, "PPOConfig.sequence_length"),
+        (RewardConfig, {"torque": -1.0}, "RewardConfig.torque"),
+        (CurriculumConfig, {"error_up_m": 0.1}, "CurriculumConfig.error_up_m"),
+        (CurriculumConfig, {"floor_full_frac": 0.01}, "CurriculumConfig.floor_full_frac"),
+    ],
+)
+def test_bad_values_are_refused_by_name(cls, kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        cls(**kw)
+
+
+def test_defaults_tasks_and_round_trip(tmp_path) -> None:
+    cfg = FinetuneConfig(policy="p", out="o", env=EnvConfig(tasks="all", num_envs=4))
+    assert cfg.env.tasks == TASKS
+    assert EnvConfig(tasks="door,pick_place").tasks == ("door", "pick_place")
+    assert cfg.steps_per_iteration == 4 * 128
+    cfg.save(tmp_path / "c.json")
+    assert FinetuneConfig.load(tmp_path / "c.json") == cfg
+    d = cfg.to_dict()
+    d["ppo"]["epoch"] = 3
+    with pytest.raises(ValueError, match="PPOConfig: unknown keys \\['epoch'\\]"):
+        FinetuneConfig.from_dict(d)
+
+
+def test_run_level_checks() -> None:
+    with pytest.raises(ValueError, match="FinetuneConfig.policy"):
+        FinetuneConfig(out="o")
+    with pytest.raises(ValueError, match="num_envs \\(5\\) must be a multiple of.*workers \\(2\\)"):
+        FinetuneConfig(
+            policy="p", out="o", env=EnvConfig(num_envs=5), rollout=RolloutConfig(workers=2)
+        )
+    assert ActorConfig(lr=0.0).lr == 0.0  # the frozen-actor control run

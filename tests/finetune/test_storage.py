@@ -1,0 +1,84 @@
+"""Recurrent storage: split at episode ends and every L ticks, pad, unpad; the carries stored
+at segment starts reproduce the rollout's means in one sequence_mean call."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from helpers import FakeVecEnv
+
+from finetune.config import CurriculumConfig, RewardConfig
+from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
+from finetune.storage.rollout_storage import build_sequences, pad, split_segments, unpad
+
+
+def test_split_pad_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    t_len, n, seq = 23, 4, 6
+    starts = rng.random((t_len, n)) < 0.15
+    seg = split_segments(starts, seq)
+    assert (seg.length >= 1).all() and (seg.length <= seq).all()
+    assert seg.length.sum() == t_len * n
+    for e, s, ln in zip(seg.env, seg.start, seg.length, strict=True):
+        assert s % seq == 0 or starts[s, e]  # a piece begins at a cut
+        inner = np.arange(s + 1, s + ln)
+        assert not starts[inner, e].any() and not (inner % seq == 0).any()  # …and none inside
+    x = rng.normal(size=(t_len, n, 3))
+    padded = pad(x, seg)
+    assert padded.shape == (len(seg.env), seg.max_length, 3)
+    np.testing.assert_array_equal(unpad(padded, seg, t_len, n), x)
+
+
+def test_segments_by_hand() -> None:
+    starts = np.zeros((7, 1), bool)
+    starts[3, 0] = True
+    seg = split_segments(starts, 4)  # cuts at 0, 3 (episode), 4 (L)
+    np.testing.assert_array_equal(seg.start, [0, 3, 4])
+    np.testing.assert_array_equal(seg.length, [3, 1, 3])
+
+
+def spec(policy_dir, n: int, seq: int) -> WorkerSpec:
+    return WorkerSpec(
+        policy_dir=str(policy_dir),
+        env_kind="standin",
+        tasks=("pick_place",),
+        first_slot=0,
+        num_envs=n,
+        randomization=False,
+        reward_weights=vars(RewardConfig()),
+        curriculum=CurriculumConfig(),
+        steps_per_env=29,
+        sequence_length=seq,
+        std_q_rad=0.02,
+        std_tau_nm=0.5,
+    )
+
+
+@pytest.mark.parametrize("seq", [4, 7])
+def test_stored_carries_reproduce_the_rollout_means(tiny_policy, seq: int) -> None:
+    n = 3
+    w = RolloutWorker(spec(tiny_policy, n, seq), env=FakeVecEnv(n))
+    traj = w.collect(RolloutRequest(None, np.zeros(n), 0.5, noise_seed=0, reset_seed=3))
+    traj2 = w.collect(RolloutRequest(None, np.zeros(n), 0.5, noise_seed=1))  # continues
+    for tr in (traj, traj2):
+        assert tr.episode_start.sum() > n  # episodes ended inside the rollout
+        assert tr.terminated.any() and tr.truncated.any()
+        zeros = np.zeros(tr.reward.shape)
+        b = build_sequences(tr, w.actor.policy, zeros, zeros, zeros)
+        with torch.no_grad():
+            mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
+        v = b.valid
+        torch.testing.assert_close(mean[v], b.old_mean[v], atol=1e-5, rtol=0)
+        lp = w.actor.log_prob(mean, b.action, b.mask)
+        torch.testing.assert_close(lp[v], b.old_log_prob[v], atol=1e-4, rtol=1e-5)
+        # previous-action input: 0 at episode starts, the previous mean inside an episode
+        np.testing.assert_array_equal(tr.prev_action[tr.episode_start], 0.0)
+        inside = ~tr.episode_start[1:]
+        np.testing.assert_allclose(tr.prev_action[1:][inside], tr.mean[:-1][inside], atol=0)
+        # released arms: the applied action is the mean on their dims
+        rel = ~np.repeat(tr.active, 7, axis=-1)
+        rel = np.concatenate([rel, rel], -1)
+        np.testing.assert_array_equal(tr.action[rel], tr.mean[rel])
+        assert not np.array_equal(tr.action[~rel], tr.mean[~rel])
+    assert not traj2.episode_start[0].all()  # the second rollout continued the episodes
