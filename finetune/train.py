@@ -170,7 +170,7 @@ def train(cfg: FinetuneConfig, resume: bool = False, quiet: bool = False) -> Pat
         ref = out / "reference" / "pretrained_model"
         learner = Learner(cfg, last / "pretrained_model", init_std=False)
         learner.load(last)
-        ckpt.truncate_log(out / LOG_NAME, learner.iteration - 1)
+        ckpt.truncate_log(out / LOG_NAME, learner.iteration)
     else:
         if ckpt.checkpoints_dir(out).exists():
             raise FileExistsError(
