@@ -301,12 +301,15 @@ class RunningNorm(nn.Module):
 
 
 class Critic(nn.Module):
-    """V(s) over :data:`CRITIC_FEATURES` (… , 100) → (…,): normaliser → MLP (ELU, LayerNorm
-    after the first layer) → linear."""
+    """V(s) over :data:`CRITIC_FEATURES` (…, 100) → (…,): input normaliser → MLP (ELU,
+    LayerNorm after the first layer) → linear, predicting the return in units of a running
+    return normaliser (``ret_norm``: the value is prediction × std + mean, so the regression
+    target has unit scale whatever the reward weights)."""
 
     def __init__(self, hidden: tuple[int, ...] = (256, 256)) -> None:
         super().__init__()
         self.norm = RunningNorm(CRITIC_DIM)
+        self.ret_norm = RunningNorm(1, clip=float("inf"))
         layers: list[nn.Module] = []
         d = CRITIC_DIM
         for i, h in enumerate(hidden):
@@ -318,8 +321,16 @@ class Critic(nn.Module):
         layers.append(nn.Linear(d, 1))
         self.net = nn.Sequential(*layers)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def normalized(self, x: Tensor) -> Tensor:
+        """The prediction in return-normaliser units (…,)."""
         return self.net(self.norm(x)).squeeze(-1)
+
+    def normalize_returns(self, r: Tensor) -> Tensor:
+        return self.ret_norm(r[..., None]).squeeze(-1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        std = self.ret_norm.var.sqrt().clamp_min(1e-4).to(x.dtype)
+        return self.normalized(x) * std + self.ret_norm.mean.to(x.dtype)
 
 
 def critic_observation(
@@ -336,5 +347,5 @@ def critic_observation(
         else:
             v = info[key]
         v = np.asarray(v, dtype=np.float32).reshape(v.shape[0], width)
-        parts.append(v)
+        parts.append(np.nan_to_num(v, nan=0.0))  # α is NaN where an episode runs no α
     return np.concatenate(parts, axis=1)

@@ -61,10 +61,7 @@ def make_vec_env(
 
 
 def _randomization_on(cls: type) -> Any:
-    """The batched env's randomisation with its ranges on: ``cls.enabled()`` or
-    ``cls.default_on()`` where it has one, else its defaults."""
-    for name in ("enabled", "default_on", "on"):
-        make = getattr(cls, name, None)
-        if callable(make):
-            return make()
-    return cls()
+    """The batched env's randomisation with the paper's ranges (``RandomizationConfig.paper()``:
+    masses ±10 %, friction 0.5–1.25, gains ±10 %, damping ±20 %, object mass ±20 %, latency
+    0–20 ms, encoder noise ±0.01 rad)."""
+    return cls.paper()

@@ -28,6 +28,7 @@ INFO_KEYS: tuple[str, ...] = (
     "qd",
     "tau",
     "held",
+    "held_arms",
     "alpha",
     "time_left_s",
     "episode_seed",
@@ -115,13 +116,10 @@ class StandInVecEnv:
             self._steps[k] += 1
             row = self._info_row(k, inf)
             rew[k], term[k], trunc[k] = r, te, tr
+            final_obs.append(o)
+            final_info.append(row)
             if te or tr:
-                final_obs.append(o)
-                final_info.append(row)
                 o, row = self._reset_slot(k, int(self._rng.integers(2**31)))
-            else:
-                final_obs.append(o)
-                final_info.append(row)
             obs_rows.append(o)
             info_rows.append(row)
         info = _stack(info_rows)
@@ -144,7 +142,7 @@ class StandInVecEnv:
         self._steps[k] = 0
         o, inf = env.reset(seed=seed)
         inf["tau"] = np.zeros(14)
-        inf["held"] = False
+        inf["held"] = np.zeros(2, dtype=bool)
         return o, self._info_row(k, inf)
 
     def _info_row(self, k: int, inf: dict[str, Any]) -> dict[str, Any]:
@@ -162,6 +160,7 @@ class StandInVecEnv:
             "qd": qd,
             "tau": np.asarray(inf["tau"], dtype=float),
             "held": bool(np.any(inf["held"])),
+            "held_arms": np.asarray(inf["held"], dtype=bool),
             "alpha": float(self._alpha[k]),
             "time_left_s": max(env.sim.task.max_duration_s - env.sim.t, 0.0),
             "episode_seed": int(self._seeds[k]),

@@ -83,8 +83,8 @@ class Learner:
 
     # ------------------------------------------------------------------ one iteration
     def advantages(self, traj: Trajectories) -> tuple[np.ndarray, ...]:
-        """Values, GAE advantages and returns (T, N) of a rollout (critic normaliser first
-        updated with its inputs)."""
+        """Values, GAE advantages and returns (T, N) of a rollout (the critic's input normaliser
+        is first updated with its inputs, its return normaliser then with the returns)."""
         self.critic.norm.update(torch.from_numpy(traj.critic_obs))
         with torch.no_grad():
             v = self.critic(torch.from_numpy(traj.critic_obs)).double().numpy()
@@ -100,6 +100,7 @@ class Learner:
             self.cfg.ppo.gamma,
             self.cfg.ppo.lam,
         )
+        self.critic.ret_norm.update(torch.from_numpy(ret.reshape(-1, 1)))
         return v, adv, ret
 
     def bc_pull(self, progress: float) -> float:

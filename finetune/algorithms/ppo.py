@@ -8,7 +8,7 @@ valid ticks of the minibatch; the actor's over ticks with an engaged arm):
 - actor: the clipped surrogate −min(r·A, clip(r, 1 ± ε)·A), r = π/π_old over the engaged
   dims, minus ``entropy_coef`` × entropy, plus β(progress) × KL(π ‖ π_BC) (the decaying pull
   to the frozen BC policy, same std: Σ (μ − μ_BC)² / 2σ² over the engaged dims);
-- critic: ½ (V − R)².
+- critic: ½ (V − R)² in the units of the critic's running return normaliser.
 
 The actor and the critic have their own Adam optimisers and learning rates. The actor's rate
 follows an adaptive-KL schedule (÷ 1.5 when the KL of a minibatch is above 2 × target, × 1.5
@@ -167,9 +167,10 @@ class PPO:
 
     # ------------------------------------------------------------------ steps
     def _critic_step(self, mb: SequenceBatch) -> float:
-        v = self.critic(mb.critic_obs)
+        v = self.critic.normalized(mb.critic_obs)
+        target = self.critic.normalize_returns(mb.returns)
         w = mb.valid.float()
-        loss = (0.5 * (v - mb.returns).square() * w).sum() / w.sum().clamp_min(1.0)
+        loss = (0.5 * (v - target).square() * w).sum() / w.sum().clamp_min(1.0)
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.critic.net.parameters(), self.ccfg.max_grad_norm)

@@ -1,0 +1,261 @@
+"""Throughput of fine-tuning: end-to-end env steps/s (rollout + update) and what the update's
+epochs, minibatches and sequence length cost.
+
+    uv run python -m finetune.bench --sizes default small --num-envs 16 --steps-per-env 64 \\
+        --iterations 3
+
+Policies are untrained ``teleop_lstm`` folders of the default and the small size (random
+weights, plausible statistics) written to a temporary folder; the env is the one ``--env``
+picks (``auto``: the batched env when importable). Reports medians over the iterations after the
+first (warm-up), as a Markdown table on stdout and JSON with ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from finetune.config import EnvConfig, FinetuneConfig, PPOConfig, RolloutConfig
+from finetune.envs import resolve_env_kind
+
+SIZES: dict[str, dict[str, Any]] = {
+    "default": {},
+    "small": {"trunk_dims": [256, 128], "lstm_hidden": 256},
+}
+
+
+def make_policy(folder: Path, size: str) -> Path:
+    """An untrained teleop_lstm pretrained_model of ``size`` with plausible statistics."""
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_policy_teleop_lstm.configuration_teleop_lstm import (
+        TeleopLSTMConfig,
+        contract_policy_features,
+    )
+    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+
+    torch.manual_seed(0)
+    inputs, outputs = contract_policy_features()
+    cfg = TeleopLSTMConfig(
+        device="cpu", input_features=inputs, output_features=outputs, **SIZES[size]
+    )
+    f = np.float32
+    stats = {
+        "observation.state": {
+            "mean": np.zeros(28, f),
+            "std": np.r_[np.full(14, 0.3), np.full(14, 0.5)].astype(f),
+        },
+        "action": {
+            "mean": np.zeros(28, f),
+            "std": np.r_[np.full(14, 0.25), np.full(14, 2.0)].astype(f),
+        },
+    }
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    policy = TeleopLSTMPolicy(cfg)
+    for x in (policy, pre, post):
+        x.save_pretrained(folder)
+    return folder
+
+
+def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, Any]:
+    """Iterations of the real learner loop (critic warm-up off: actor and critic update)."""
+    from finetune.rollout import make_backend, worker_specs
+    from finetune.train import Learner, run_iteration
+
+    cfg = FinetuneConfig(
+        policy=str(policy),
+        out=str(policy.parent / "run"),
+        steps=10**9,
+        env=EnvConfig(kind=args.env, num_envs=args.num_envs, randomization=True),
+        rollout=RolloutConfig(steps_per_env=args.steps_per_env),
+        ppo=PPOConfig(
+            epochs=args.epochs, minibatches=args.minibatches, sequence_length=args.sequence_length
+        ),
+    )
+    cfg.critic.warmup_max_iterations = 0
+    learner = Learner(cfg, policy)
+    learner.warmup_done = True
+    backend = make_backend(
+        "process",
+        worker_specs(
+            cfg.env.num_envs,
+            1,
+            policy_dir=str(policy),
+            env_kind=cfg.env.kind,
+            tasks=cfg.env.tasks,
+            randomization=cfg.env.randomization,
+            reward_weights=vars(cfg.reward),
+            curriculum=cfg.curriculum,
+            steps_per_env=cfg.rollout.steps_per_env,
+            sequence_length=cfg.ppo.sequence_length,
+            std_q_rad=0.02,
+            std_tau_nm=0.5,
+        ),
+    )
+    recs = []
+    try:
+        for i in range(args.iterations):
+            recs.append(run_iteration(learner, backend, first=i == 0))
+    finally:
+        backend.close()
+    keep = recs[1:] or recs
+    med = {
+        k: statistics.median(r[k] for r in keep)
+        for k in ("rollout_s", "update_s", "steps_per_s", "rollout_steps_per_s")
+    }
+    n = cfg.steps_per_iteration
+    return {
+        "size": size,
+        "parameters": sum(p.numel() for p in learner.actor.parameters()),
+        "steps_per_iteration": n,
+        **med,
+        "update_frames_per_s": n * args.epochs / med["update_s"],
+    }
+
+
+def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The update alone on one collected rollout, per (epochs, minibatches, sequence length):
+    wall time, frames/s through the network, and how far it moved the actor (approx-KL) and
+    the critic (explained variance after the update on the same batch)."""
+    from finetune.algorithms.ppo import PPO, explained_variance
+    from finetune.rollout import LocalBackend, RolloutRequest, worker_specs
+    from finetune.storage.rollout_storage import build_sequences
+    from finetune.train import Learner
+
+    rows = []
+    for seq in args.grid_sequence_lengths:
+        cfg = FinetuneConfig(
+            policy=str(policy),
+            out=str(policy.parent / "run"),
+            steps=10**9,
+            env=EnvConfig(kind=args.env, num_envs=args.num_envs),
+            rollout=RolloutConfig(steps_per_env=args.steps_per_env),
+            ppo=PPOConfig(sequence_length=seq),
+        )
+        learner = Learner(cfg, policy)
+        backend = LocalBackend(
+            worker_specs(
+                cfg.env.num_envs,
+                1,
+                policy_dir=str(policy),
+                env_kind=cfg.env.kind,
+                tasks=cfg.env.tasks,
+                randomization=cfg.env.randomization,
+                reward_weights=vars(cfg.reward),
+                curriculum=cfg.curriculum,
+                steps_per_env=cfg.rollout.steps_per_env,
+                sequence_length=seq,
+                std_q_rad=0.02,
+                std_tau_nm=0.5,
+            )
+        )
+        traj = backend.collect(
+            RolloutRequest(
+                learner.actor_weights(), np.zeros(args.num_envs), 0.5, noise_seed=0, reset_seed=0
+            )
+        )
+        backend.close()
+        v, adv, ret = learner.advantages(traj)
+        batch = build_sequences(traj, learner.actor.policy, adv, ret, v)
+        actor0 = {k: t.clone() for k, t in learner.actor.policy.state_dict().items()}
+        critic0 = {k: t.clone() for k, t in learner.critic.state_dict().items()}
+        for epochs in args.grid_epochs:
+            for mbs in args.grid_minibatches:
+                learner.actor.policy.load_state_dict(actor0)
+                learner.critic.load_state_dict(critic0)
+                ppo_cfg = PPOConfig(epochs=epochs, minibatches=mbs, sequence_length=seq)
+                ppo = PPO(learner.actor, learner.critic, ppo_cfg, cfg.actor, cfg.critic)
+                t0 = time.perf_counter()
+                st = ppo.update(batch, True, 0.0, torch.Generator().manual_seed(0))
+                dt = time.perf_counter() - t0
+                with torch.no_grad():
+                    v_after = learner.critic(torch.from_numpy(traj.critic_obs)).double().numpy()
+                rows.append(
+                    {
+                        "sequence_length": seq,
+                        "epochs": epochs,
+                        "minibatches": mbs,
+                        "update_s": dt,
+                        "frames_per_s": traj.reward.size * epochs / dt,
+                        "approx_kl": st.approx_kl,
+                        "kl": st.kl,
+                        "ev_after": explained_variance(v_after.ravel(), ret.ravel()),
+                        "sequences": int(batch.valid.shape[0]),
+                        "padding": 1.0 - float(batch.valid.float().mean()),
+                    }
+                )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m finetune.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--sizes", nargs="+", default=["default", "small"], choices=list(SIZES))
+    p.add_argument("--env", default="auto", choices=["auto", "vector", "standin"])
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--steps-per-env", type=int, default=64)
+    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--epochs", type=int, default=PPOConfig.epochs)
+    p.add_argument("--minibatches", type=int, default=PPOConfig.minibatches)
+    p.add_argument("--sequence-length", type=int, default=PPOConfig.sequence_length)
+    p.add_argument("--grid-size", default="default", choices=list(SIZES))
+    p.add_argument("--grid-epochs", type=int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--grid-minibatches", type=int, nargs="+", default=[2, 8])
+    p.add_argument("--grid-sequence-lengths", type=int, nargs="+", default=[16, 64])
+    p.add_argument("--no-grid", action="store_true")
+    p.add_argument("--json", type=Path, help="also write the results here")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    env = resolve_env_kind(args.env)
+    out: dict[str, Any] = {"env": env, "end_to_end": [], "grid": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in args.sizes:
+            pol = make_policy(Path(tmp) / size / "pretrained_model", size)
+            out["end_to_end"].append(end_to_end(pol, size, args))
+            print(json.dumps(out["end_to_end"][-1]), flush=True)
+        if not args.no_grid:
+            pol = Path(tmp) / args.grid_size / "pretrained_model"
+            if not pol.is_dir():
+                make_policy(pol, args.grid_size)
+            out["grid"] = update_grid(pol, args)
+    print(f"\nenv: {env}, {args.num_envs} slots × {args.steps_per_env} ticks per iteration\n")
+    print(
+        "| size | parameters | steps/iteration | rollout s | update s | end-to-end steps/s "
+        "| rollout-only steps/s | update frames/s |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in out["end_to_end"]:
+        print(
+            f"| {r['size']} | {r['parameters']:,} | {r['steps_per_iteration']} | "
+            f"{r['rollout_s']:.2f} | {r['update_s']:.2f} | {r['steps_per_s']:.0f} | "
+            f"{r['rollout_steps_per_s']:.0f} | {r['update_frames_per_s']:.0f} |"
+        )
+    if out["grid"]:
+        print(
+            "\n| sequence length | epochs | minibatches | update s | frames/s | approx-KL "
+            "| EV after | padding |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for r in out["grid"]:
+            print(
+                f"| {r['sequence_length']} | {r['epochs']} | {r['minibatches']} | "
+                f"{r['update_s']:.2f} | {r['frames_per_s']:.0f} | {r['approx_kl']:.2e} | "
+                f"{r['ev_after']:.2f} | {r['padding']:.0%} |"
+            )
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
