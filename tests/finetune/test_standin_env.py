@@ -24,7 +24,7 @@ def test_interface_and_same_step_autoreset() -> None:
     np.testing.assert_array_equal(info["alpha"], [0.0, 0.5])
     env.set_alpha(np.array([0.25, 1.0]))
     home = info["q"][0].copy()
-    for t in range(5):
+    for _ in range(5):
         obs, rew, term, trunc, info = env.step(np.tile(np.r_[home, np.zeros(14)], (2, 1)))
         assert rew.shape == (2,) and info["active"].shape == (2, 2)
     assert trunc.all() and not term.any() and info["_final"].all()
