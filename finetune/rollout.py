@@ -17,6 +17,7 @@ BC policy follows the same observations with its own carry (the imitation target
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -456,6 +457,9 @@ class RayBackend:
 
 def import_ray() -> Any:
     """``ray``, or ImportError saying how to install it."""
+    # Ray re-runs `uv run` for its workers when the driver was started with it (a fresh
+    # environment per worker, minutes on a loaded machine): use this interpreter instead.
+    os.environ.setdefault("RAY_ENABLE_UV_RUN_RUNTIME_ENV", "0")
     try:
         import ray
     except ImportError as e:

@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 from finetune.config import CurriculumConfig, RewardConfig
-from finetune.rollout import ProcessBackend, RayBackend, RolloutRequest, worker_specs
+from finetune.rollout import (
+    ProcessBackend,
+    RayBackend,
+    RolloutRequest,
+    import_ray,
+    worker_specs,
+)
 from finetune.storage.rollout_storage import Trajectories
 
 HAVE_RAY = importlib.util.find_spec("ray") is not None
@@ -53,8 +59,7 @@ def assert_same(a: Trajectories, b: Trajectories) -> None:
     "--extra ray); the Ray backend test needs it",
 )
 def test_ray_and_process_backends_give_the_same_trajectories(tiny_policy) -> None:
-    import ray
-
+    ray = import_ray()  # (with Ray's `uv run` worker hook off)
     sp = specs(tiny_policy)
     first = RolloutRequest(None, np.array([0.0, 0.3]), 0.5, noise_seed=7, reset_seed=11)
     then = RolloutRequest(None, np.array([0.2, 0.3]), 0.6, noise_seed=8)  # episodes continue
