@@ -82,3 +82,21 @@ def test_stored_carries_reproduce_the_rollout_means(tiny_policy, seq: int) -> No
         np.testing.assert_array_equal(tr.action[rel], tr.mean[rel])
         assert not np.array_equal(tr.action[~rel], tr.mean[~rel])
     assert not traj2.episode_start[0].all()  # the second rollout continued the episodes
+
+
+def test_joined_workers_keep_their_carries(tiny_policy) -> None:
+    """Slots of two workers joined along N (as the backends do) still reproduce the means."""
+    from finetune.storage.rollout_storage import Trajectories
+
+    parts = []
+    for seed in (1, 2):
+        w = RolloutWorker(spec(tiny_policy, 2, 6), env=FakeVecEnv(2, lengths=(9, 4, 13)))
+        w.collect(RolloutRequest(None, np.zeros(2), 0.5, noise_seed=seed, reset_seed=seed))
+        parts.append(w.collect(RolloutRequest(None, np.zeros(2), 0.5, noise_seed=seed + 9)))
+    tr = Trajectories.concat_envs(parts)
+    assert tr.reward.shape == (29, 4) and tr.carries["h"].shape[2] == 4
+    zeros = np.zeros(tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, zeros, zeros, zeros)
+    with torch.no_grad():
+        mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
+    torch.testing.assert_close(mean[b.valid], b.old_mean[b.valid], atol=1e-5, rtol=0)
