@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from finetune.config import EnvConfig, FinetuneConfig, PPOConfig, RolloutConfig
+from finetune.config import ActorConfig, EnvConfig, FinetuneConfig, PPOConfig, RolloutConfig
 from finetune.envs import resolve_env_kind
 
 SIZES: dict[str, dict[str, Any]] = {
@@ -103,6 +103,7 @@ def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, A
     try:
         for i in range(args.iterations):
             recs.append(run_iteration(learner, backend, first=i == 0))
+        split = rollout_split(backend.workers[0], args.steps_per_env)
     finally:
         backend.close()
     keep = recs[1:] or recs
@@ -116,7 +117,36 @@ def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, A
         "parameters": sum(p.numel() for p in learner.actor.parameters()),
         "steps_per_iteration": n,
         **med,
+        **split,
         "update_frames_per_s": n * args.epochs / med["update_s"],
+    }
+
+
+def rollout_split(worker: Any, ticks: int) -> dict[str, float]:
+    """The rollout's two halves measured apart on the same worker: the batched env stepped
+    with the held pose (env steps/s), and the actor's plus the frozen BC's one-frame step at
+    the batch of the env's slots (policy steps/s, both networks)."""
+    from finetune.actor_critic import start_carry
+
+    env = worker.env
+    obs, info = env.reset(seed=123)
+    n = len(info["q"])
+    act = np.concatenate([info["q"], np.zeros((n, 14))], 1)
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        env.step(act)
+    env_s = time.perf_counter() - t0
+    vr, st, task = worker._inputs(obs)
+    carry = bc_carry = start_carry(worker.actor.policy, vr, st)
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        _, carry = worker.actor.step(vr, st, task, carry)
+        if worker.bc is not None:
+            _, bc_carry = worker.bc.step(vr, st, task, bc_carry)
+    pol_s = time.perf_counter() - t0
+    return {
+        "env_only_steps_per_s": n * ticks / env_s,
+        "policy_only_steps_per_s": n * ticks / pol_s,
     }
 
 
@@ -171,12 +201,17 @@ def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
                 learner.actor.policy.load_state_dict(actor0)
                 learner.critic.load_state_dict(critic0)
                 ppo_cfg = PPOConfig(epochs=epochs, minibatches=mbs, sequence_length=seq)
-                ppo = PPO(learner.actor, learner.critic, ppo_cfg, cfg.actor, cfg.critic)
+                # fixed actor lr and no KL stop: every configuration does all its steps
+                fixed = ActorConfig(
+                    lr=cfg.actor.lr, lr_min=cfg.actor.lr, lr_max=cfg.actor.lr, kl_stop=1e9
+                )
+                ppo = PPO(learner.actor, learner.critic, ppo_cfg, fixed, cfg.critic)
                 t0 = time.perf_counter()
                 st = ppo.update(batch, True, 0.0, torch.Generator().manual_seed(0))
                 dt = time.perf_counter() - t0
                 with torch.no_grad():
                     v_after = learner.critic(torch.from_numpy(traj.critic_obs)).double().numpy()
+                    moved = kl_moved(learner, batch, actor0["log_std"])
                 rows.append(
                     {
                         "sequence_length": seq,
@@ -186,12 +221,25 @@ def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
                         "frames_per_s": traj.reward.size * epochs / dt,
                         "approx_kl": st.approx_kl,
                         "kl": st.kl,
+                        "kl_moved": moved,
                         "ev_after": explained_variance(v_after.ravel(), ret.ravel()),
                         "sequences": int(batch.valid.shape[0]),
                         "padding": 1.0 - float(batch.valid.float().mean()),
                     }
                 )
     return rows
+
+
+def kl_moved(learner: Any, batch: Any, old_log_std: torch.Tensor) -> float:
+    """KL(π_before ‖ π_after) per engaged tick over the whole batch: how far an update moved
+    the actor (one sequence_mean call with the updated weights)."""
+    from finetune.actor_critic import gaussian_kl
+
+    a = learner.actor
+    mean = a.sequence_mean(batch.vr, batch.state, batch.task, batch.prev_action, batch.carry)
+    w = (batch.valid & (batch.mask.sum(-1) > 0)).float()
+    kl = gaussian_kl(batch.old_mean, old_log_std, mean, a.policy.log_std, batch.mask)
+    return float((kl * w).sum() / w.sum().clamp_min(1.0))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -231,25 +279,26 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nenv: {env}, {args.num_envs} slots × {args.steps_per_env} ticks per iteration\n")
     print(
         "| size | parameters | steps/iteration | rollout s | update s | end-to-end steps/s "
-        "| rollout-only steps/s | update frames/s |"
+        "| rollout steps/s | env-only steps/s | actor+BC-only steps/s | update frames/s |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in out["end_to_end"]:
         print(
             f"| {r['size']} | {r['parameters']:,} | {r['steps_per_iteration']} | "
             f"{r['rollout_s']:.2f} | {r['update_s']:.2f} | {r['steps_per_s']:.0f} | "
-            f"{r['rollout_steps_per_s']:.0f} | {r['update_frames_per_s']:.0f} |"
+            f"{r['rollout_steps_per_s']:.0f} | {r['env_only_steps_per_s']:.0f} | "
+            f"{r['policy_only_steps_per_s']:.0f} | {r['update_frames_per_s']:.0f} |"
         )
     if out["grid"]:
         print(
-            "\n| sequence length | epochs | minibatches | update s | frames/s | approx-KL "
-            "| EV after | padding |"
+            "\n| sequence length | epochs | minibatches | update s | frames/s | KL moved "
+            "| critic EV after | padding |"
         )
         print("|---|---|---|---|---|---|---|---|")
         for r in out["grid"]:
             print(
                 f"| {r['sequence_length']} | {r['epochs']} | {r['minibatches']} | "
-                f"{r['update_s']:.2f} | {r['frames_per_s']:.0f} | {r['approx_kl']:.2e} | "
+                f"{r['update_s']:.2f} | {r['frames_per_s']:.0f} | {r['kl_moved']:.2e} | "
                 f"{r['ev_after']:.2f} | {r['padding']:.0%} |"
             )
     if args.json:
