@@ -1,4 +1,4 @@
-"""``finetune-ppo``: PPO fine-tuning of a BC ``teleop_lstm`` policy under a force curriculum.
+"""finetune-ppo: PPO fine-tuning of a BC ``teleop_lstm`` policy under a force curriculum.
 
     finetune-ppo --policy outputs/bc/checkpoints/last/pretrained_model --tasks all \\
         --steps 1000000 --out outputs/ppo
@@ -72,6 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="set any config field",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="keep the safety layer's per-tick warnings (held ticks)",
+    )
     return p
 
 
@@ -135,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     from finetune.train import train
 
     try:
-        last = train(cfg, resume=resume, quiet=args.quiet)
+        last = train(cfg, resume=resume, quiet=args.quiet, verbose=args.verbose)
     except (ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
         print(f"finetune-ppo: {e}", file=sys.stderr)
         return 2

@@ -16,6 +16,7 @@ BC policy follows the same observations with its own carry (the imitation target
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 from dataclasses import dataclass
@@ -63,6 +64,9 @@ class WorkerSpec:
     torch_threads: int = 1
     need_bc: bool = True
     """Run the frozen BC policy alongside (imitation reward, BC pull); off when both are 0."""
+    verbose: bool = False
+    """Keep the safety layer's per-tick warnings (held ticks, e.g. before the operator's first
+    controller frame): noise over thousands of episodes, so off by default as in evaluate."""
 
 
 @dataclass
@@ -88,6 +92,8 @@ class RolloutWorker:
         """``env``: an already built batched env of ``spec.num_envs`` slots (else made from
         ``spec``)."""
         torch.set_num_threads(spec.torch_threads)
+        if not spec.verbose:
+            logging.getLogger("teleop_data.safety").setLevel(logging.ERROR)
         self.spec = spec
         policy, pre, post = load_pretrained(spec.policy_dir)
         policy.eval()

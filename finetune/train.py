@@ -161,11 +161,13 @@ def iteration_record(traj: Trajectories, weights: dict[str, float]) -> dict[str,
     return rec
 
 
-def train(cfg: FinetuneConfig, resume: bool = False, quiet: bool = False) -> Path:
-    """Run (or continue) the fine-tuning described by ``cfg``; returns the last checkpoint."""
+def train(
+    cfg: FinetuneConfig, resume: bool = False, quiet: bool = False, verbose: bool = False
+) -> Path:
+    """Run (or continue) the fine-tuning described by ``cfg``; returns the last checkpoint.
+    ``quiet``: no progress bar; ``verbose``: keep the safety layer's per-tick warnings."""
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     if resume:
         last = ckpt.last_checkpoint(out)
         ref = out / "reference" / "pretrained_model"
@@ -178,6 +180,10 @@ def train(cfg: FinetuneConfig, resume: bool = False, quiet: bool = False) -> Pat
                 f"{out} already holds checkpoints: continue it with --resume "
                 f"{out}, or choose another --out"
             )
+        from teleop_data.controllers import PolicyController
+
+        PolicyController.check_folder(cfg.policy)  # a clear error before anything is written
+        out.mkdir(parents=True, exist_ok=True)
         ref = ckpt.copy_reference(cfg.policy, out)
         learner = Learner(cfg, ref)
     cfg.save(out / "finetune_config.json")
@@ -198,6 +204,7 @@ def train(cfg: FinetuneConfig, resume: bool = False, quiet: bool = False) -> Pat
             std_tau_nm=cfg.actor.std_tau_nm,
             torch_threads=cfg.torch_threads,
             need_bc=cfg.reward.imitation > 0 or cfg.actor.bc_pull > 0,
+            verbose=verbose,
         ),
     )
     bar = tqdm(
