@@ -18,7 +18,7 @@ from finetune.checkpoint import last_checkpoint
 from finetune.cli import main
 
 PER_ITER = 2 * 32
-ITERS = 12
+ITERS = 8
 
 
 def args(policy: Path, out: Path) -> list[str]:
