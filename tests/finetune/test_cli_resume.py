@@ -129,3 +129,48 @@ def test_kill_then_resume_continues_and_reloads(tiny_policy: Path, tmp_path: Pat
     new = load_file(final / "pretrained_model" / "model.safetensors")
     assert set(ref) == set(new)
     assert not torch.equal(ref["log_std"], new["log_std"])
+    # the BC normalisation is frozen: the checkpoint's processor statistics are the BC's
+    stats = sorted(p.name for p in tiny_policy.glob("policy_*processor*.safetensors"))
+    assert len(stats) == 2
+    for name in stats:
+        a, b = load_file(tiny_policy / name), load_file(final / "pretrained_model" / name)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.slow
+def test_lerobot_train_reads_a_checkpoint(tiny_policy: Path, tmp_path: Path) -> None:
+    """``lerobot-train --policy.path=<checkpoint>`` continues BC from a PPO checkpoint."""
+    from lerobot_policy_teleop_lstm.synthetic import make_synthetic_dataset
+
+    out = tmp_path / "run"
+    run = args(tiny_policy, out)
+    run[run.index("--steps") + 1] = str(PER_ITER)
+    assert main(run) == 0
+    ck = last_checkpoint(out) / "pretrained_model"
+    repo = "local/synthetic_g1_teleop"
+    make_synthetic_dataset(tmp_path / "ds", repo_id=repo, episodes=3, frames=40, seed=0)
+    exe = Path(sys.executable).with_name("lerobot-train")
+    res = subprocess.run(
+        [
+            str(exe),
+            f"--policy.path={ck}",
+            f"--dataset.repo_id={repo}",
+            f"--dataset.root={tmp_path / 'ds'}",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            f"--output_dir={tmp_path / 'bc'}",
+            "--steps=2",
+            "--batch_size=2",
+            "--save_freq=2",
+            "--log_freq=1",
+            "--num_workers=0",
+            "--wandb.enable=false",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert (
+        tmp_path / "bc" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
+    ).is_file()
