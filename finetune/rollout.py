@@ -443,7 +443,8 @@ class RayBackend:
 
     def __init__(self, specs: list[WorkerSpec]) -> None:
         ray = import_ray()
-        if not ray.is_initialized():
+        self._own = not ray.is_initialized()  # started here: shut down in close()
+        if self._own:
             ray.init(num_cpus=len(specs), include_dashboard=False, log_to_driver=False)
         remote = ray.remote(num_cpus=1)(RolloutWorker)
         self.ray, self.specs = ray, specs
@@ -459,6 +460,8 @@ class RayBackend:
     def close(self) -> None:
         for a in self.actors:
             self.ray.kill(a)
+        if self._own:
+            self.ray.shutdown()
 
 
 def import_ray() -> Any:
