@@ -93,6 +93,21 @@ def write_checkpoint(out: str | Path, step: int, write: Any) -> Path:
     return final
 
 
+def remove_partial(out: str | Path) -> list[str]:
+    """Delete what a killed run left half-written (``checkpoints/.tmp-*``, ``.old-*``,
+    ``.last-*``); complete checkpoints and ``last`` are untouched. Returns the names removed."""
+    root = checkpoints_dir(out)
+    gone = []
+    for p in sorted(root.glob(".*")):
+        if p.name.startswith((".tmp-", ".old-", ".last-")):
+            if p.is_symlink() or p.is_file():
+                p.unlink()
+            else:
+                shutil.rmtree(p, ignore_errors=True)
+            gone.append(p.name)
+    return gone
+
+
 def save_state(folder: Path, state: dict[str, Any], train_state: dict[str, Any]) -> None:
     torch.save(state, folder / "ppo_state.pt")
     (folder / "train_state.json").write_text(json.dumps(train_state, indent=2) + "\n")

@@ -170,6 +170,7 @@ def train(
     out = Path(cfg.out)
     if resume:
         last = ckpt.last_checkpoint(out)
+        ckpt.remove_partial(out)
         ref = out / "reference" / "pretrained_model"
         learner = Learner(cfg, last / "pretrained_model", init_std=False)
         learner.load(last)

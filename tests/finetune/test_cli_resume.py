@@ -75,7 +75,9 @@ def test_kill_then_resume_continues_and_reloads(tiny_policy: Path, tmp_path: Pat
     ):
         assert (killed_at / f).is_file(), f
 
+    (out / "checkpoints" / ".tmp-000000999-1").mkdir()  # as a kill mid-write leaves it
     assert main(["--resume", str(out), "--quiet"]) == 0
+    assert not list((out / "checkpoints").glob(".tmp-*"))
     final = last_checkpoint(out)
     assert int(final.name) == ITERS * PER_ITER
     assert killed_at.is_dir()  # earlier checkpoints stay
