@@ -1,0 +1,78 @@
+"""The PPO update moves the actor the right way: actions with positive advantage become more
+likely, those with negative advantage less; the critic's loss falls; a hard KL stop stops."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from helpers import FakeVecEnv
+
+from finetune.actor_critic import Critic
+from finetune.algorithms.ppo import PPO
+from finetune.config import ActorConfig, CriticConfig, CurriculumConfig, PPOConfig, RewardConfig
+from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
+from finetune.storage.rollout_storage import build_sequences
+
+
+def rollout(policy_dir):
+    spec = WorkerSpec(
+        policy_dir=str(policy_dir),
+        env_kind="standin",
+        tasks=("pick_place",),
+        first_slot=0,
+        num_envs=4,
+        randomization=False,
+        reward_weights=vars(RewardConfig()),
+        curriculum=CurriculumConfig(),
+        steps_per_env=24,
+        sequence_length=8,
+        std_q_rad=0.02,
+        std_tau_nm=0.5,
+    )
+    w = RolloutWorker(spec, env=FakeVecEnv(4))
+    return w, w.collect(RolloutRequest(None, np.zeros(4), 0.5, noise_seed=0, reset_seed=0))
+
+
+def log_probs(w, b) -> torch.Tensor:
+    with torch.no_grad():
+        mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
+        return w.actor.log_prob(mean, b.action, b.mask)
+
+
+def test_update_follows_the_advantage_sign(tiny_policy) -> None:
+    w, tr = rollout(tiny_policy)
+    rng = np.random.default_rng(0)
+    adv = rng.choice([-1.0, 1.0], size=tr.reward.shape)
+    ret = rng.normal(size=tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, adv, ret, np.zeros_like(ret))
+    before = log_probs(w, b)
+    critic = Critic((32,))
+    critic.ret_norm.update(torch.from_numpy(ret.reshape(-1, 1)))
+    acfg = ActorConfig(lr=1e-3, lr_min=1e-3, lr_max=1e-3, kl_stop=1e9)
+    ppo = PPO(
+        w.actor,
+        critic,
+        PPOConfig(epochs=6, minibatches=1, normalize_advantages=False),
+        acfg,
+        CriticConfig(lr=1e-2),
+    )
+    st0 = ppo.update(b, True, 0.0, torch.Generator().manual_seed(0))
+    after = log_probs(w, b)
+    engaged = b.valid & (b.mask.sum(-1) > 0)
+    d = after - before
+    up, down = d[engaged & (b.advantages > 0)].mean(), d[engaged & (b.advantages < 0)].mean()
+    assert up > 0 > down, (float(up), float(down))
+    assert st0.actor_steps == 6 and st0.critic_steps == 6 and not st0.kl_stopped
+    st1 = ppo.update(b, False, 0.0, torch.Generator().manual_seed(1))  # critic only
+    assert st1.actor_steps == 0 and st1.critic_loss < st0.critic_loss
+    torch.testing.assert_close(log_probs(w, b), after)  # a frozen actor does not move
+
+
+def test_hard_kl_stop(tiny_policy) -> None:
+    w, tr = rollout(tiny_policy)
+    adv = np.random.default_rng(1).normal(size=tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, adv, adv, np.zeros_like(adv))
+    acfg = ActorConfig(lr=1e-3, lr_min=1e-3, lr_max=1e-3, kl_target=1e-6, kl_stop=1e-5)
+    ppo = PPO(w.actor, Critic((8,)), PPOConfig(epochs=4, minibatches=2), acfg, CriticConfig())
+    st = ppo.update(b, True, 0.0, torch.Generator().manual_seed(0))
+    assert st.kl_stopped and st.actor_steps < 8 and st.critic_steps == 8
