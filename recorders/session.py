@@ -468,7 +468,15 @@ class RecordSession:
             episode_meta["driver"] = "expert" if ctx.loop.expert_drives else "controller"
         sim, recorder = ctx.sim, ctx.recorder
         recorder.begin_episode(
-            part, index, sim.model, sim.data, cfg.controller, ctx.session_meta, episode_meta, sim.t
+            part,
+            index,
+            sim.model,
+            sim.data,
+            cfg.controller,
+            ctx.session_meta,
+            episode_meta,
+            sim.t,
+            labels=ctx.loop.expert is not None,
         )
         recorder.event("start", sim.t, detail=f"seed {seed}; input {ctx.common['input']}")
         recorder.log("info", f"episode {index}: {cfg.task}, seed {seed}, {cfg.controller}", sim.t)

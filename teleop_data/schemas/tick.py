@@ -175,6 +175,12 @@ class TickSchema:
         if len(set(names)) != len(names):
             raise ValueError(f"TickSchema: field names must be unique, got {names}")
 
+    def without_optional(self) -> TickSchema:
+        """This table less its optional fields: what a recording without them packs (their
+        presence costs the control loop ~1 µs a tick, so a session without an expert does not
+        carry them at all)."""
+        return replace(self, fields=tuple(f for f in self.fields if not f.optional))
+
     def with_field(self, f: TickField) -> TickSchema:
         """This table plus ``f`` (for tests of what a new field reaches)."""
         return replace(self, fields=tuple(sorted((*self.fields, f), key=lambda x: x.number)))
@@ -248,8 +254,8 @@ def message_class(schema: TickSchema = CONTROL_TICK):
     else one built from the table (same package, so ``Pose`` resolves; one class per table)."""
     from teleop_data.schemas.teleop.v1 import teleop_pb2 as v1
 
-    if schema is CONTROL_TICK or schema.fields == CONTROL_TICK.fields:
-        return v1.ControlTick
+    if schema is CONTROL_TICK or set(schema.fields) <= set(CONTROL_TICK.fields):
+        return v1.ControlTick  # it has every field of the table
     return _built_class(schema.fields)
 
 

@@ -188,3 +188,13 @@ def test_control_tick_bytes_equal_the_protobuf_librarys(scene) -> None:
             assert data == ref.SerializeToString(deterministic=True)
             checked += 1
     assert checked == 8
+
+
+def test_a_recording_without_labels_packs_no_optional_slots() -> None:
+    from recorders.packing import TickLayout
+
+    base = CONTROL_TICK.without_optional()
+    assert [f.number for f in base.fields] == list(range(1, 20))  # the /1 tick
+    widths = sum(f.width for f in CONTROL_TICK.optional)
+    assert widths == 28 and TickLayout(3, base).fixed == TickLayout(3).fixed - widths
+    assert message_class(base) is v1.ControlTick  # a subset of the generated class's fields
