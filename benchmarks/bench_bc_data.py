@@ -182,6 +182,8 @@ def _report(r: dict, args, meta) -> str:
     ratio = r["train_fast"]["sps"] / upd
     verdict = "met" if ratio >= TARGET_RATIO else "not met"
     tr, root_flag = r["train_fast"], " --root DATASET" if args.root else ""
+    ub, ua = r["update"], r["update_after"]
+    in_run = tr["updt_s"] / (tr["updt_s"] + tr["data_s"])
     return f"""## BC data path: LeRobot windows vs `fast_windows` (teleop_lstm)
 
 Machine: {machine()}; {torch.get_num_threads()} torch thread(s); shared with other jobs
@@ -194,10 +196,13 @@ Machine: {machine()}; {torch.get_num_threads()} torch thread(s); shared with oth
 | --- | --- |
 | loader alone, LeRobot's windows (`fast_windows=false`) | {r["load_lerobot"]:.1f} |
 | loader alone, fast windows (one row a sample + the window step) | {r["load_fast"]:.1f} |
-| update alone (ready batches; mean of a run before and after `lerobot-train`) | {upd:.1f} |
+| update alone (ready batches; mean of runs before and after: {ub:.1f}, {ua:.1f}) | {upd:.1f} |
 | `lerobot-train` end to end, fast windows ({_split(tr)}) | {tr["sps"]:.1f} |
 
-End to end / update alone: **{ratio:.2f}** (target ≥ {TARGET_RATIO}: {verdict}). The loader alone
+End to end / update alone: **{ratio:.2f}** (target ≥ {TARGET_RATIO}: {verdict}); inside the same
+`lerobot-train` run, the update is {in_run:.0%} of a step (updt_s / (updt_s + data_s)), the
+comparison the machine's load cannot skew (the two update-alone runs differ 2× with it).
+The loader alone
 is {r["load_fast"] / r["load_lerobot"]:.0f}× faster with the window step: LeRobot 0.6.1 queries the
 Hugging Face dataset once per windowed key per sample (each query deep-copies the dataset's
 `Features` and converts row by row), the window step gathers all windows of a batch with one numpy
