@@ -141,6 +141,15 @@ def convert_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _quiet_video_probe() -> None:
+    """LeRobot's torchcodec probe (no FFmpeg libraries here; no dataset holds video) as one log
+    line instead of a dozen tracebacks: the filter the policy plugin installs for
+    ``lerobot-train``, installed before LeRobot is imported."""
+    from lerobot_policy_teleop_lstm.video_probe import quiet
+
+    quiet()
+
+
 def convert_main(argv: list[str] | None = None) -> int:
     """``convert-sessions``: see ``convert-sessions --help``."""
     args = convert_parser().parse_args(argv)
@@ -149,6 +158,7 @@ def convert_main(argv: list[str] | None = None) -> int:
         print(f"convert-sessions: {missing[0]}: no such folder or file", file=sys.stderr)
         return EXIT_USAGE
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
+    _quiet_video_probe()
     from conversions.dataset import ConvertConfig, convert_sessions
     from conversions.errors import ConversionError, NoInputError
     from conversions.frames import ResampleConfig
@@ -261,6 +271,7 @@ def inspect_main(argv: list[str] | None = None) -> int:
     """``inspect-episode``: see ``inspect-episode --help``."""
     args = inspect_parser().parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    _quiet_video_probe()
     from conversions.errors import ConversionError
     from conversions.rerun_view import InspectConfig, inspect_episode
 

@@ -73,15 +73,15 @@ def build_record_parser() -> argparse.ArgumentParser:
         "--controller",
         default="ik",
         metavar="SPEC",
-        help="ik | ik_gravity | policy:PATH (a LeRobot pretrained_model folder; append @int8 "
-        "for teleop_lstm's quantised CPU fast path); default: ik",
+        help="ik | ik_gravity | ik_dob | policy:PATH (a LeRobot pretrained_model folder; int8 "
+        "on CPU by default, @float32 for fp32); default: ik",
     )
     p.add_argument(
         "--expert",
         default=None,
         metavar="SPEC",
-        help="DAgger labels: also run this controller (ik | ik_gravity | policy:PATH) on every "
-        "tick's observation and record its command (ControlTick expert_q_command, "
+        help="DAgger labels: also run this controller (ik | ik_gravity | ik_dob | policy:PATH) on "
+        "every tick's observation and record its command (ControlTick expert_q_command, "
         "expert_tau_ff); it is told the executed command each tick, so a stateful IK expert "
         "labels from the trajectory actually driven (default: no labels)",
     )

@@ -111,7 +111,8 @@ def test_int8_keeps_the_select_action_semantics() -> None:
 
 def test_weights_are_requantised_when_they_change() -> None:
     torch.manual_seed(0)
-    policy = TeleopLSTMPolicy(make_config(inference_dtype="int8")).eval()
+    # absolute actions: a unit of head bias is a unit of the normalised action
+    policy = TeleopLSTMPolicy(make_config(inference_dtype="int8", action_mode="absolute")).eval()
     frames = random_frames(3, seed=3)
     before = rollout(policy, frames, "int8")
     with torch.no_grad():

@@ -115,12 +115,14 @@ class TeleopLSTMConfig(PreTrainedConfig):
     # normalised target q*) or "relative" (its output r is the offset from the measured joints,
     # q* = q + (c_action − c_state) + relative_action_scale · r, added back inside the model, so
     # select_action, the processors and PPO still see absolute normalised targets).
-    action_mode: str = "absolute"
+    # Default "relative" and no previous-action input: the better of the measured variants
+    # (docs/results.md, BC ablations); "absolute" with the previous action is the paper's.
+    action_mode: str = "relative"
     # rad per unit of the relative output: the spread of q* − q in gravity-compensated IK+PD
     # demonstrations is 0.006–0.018 rad a joint (docs/design.md, BC).
     relative_action_scale: float = 0.01
     # The previous action among the proprioception inputs (False: always zero, train and rollout).
-    prev_action_input: bool = True
+    prev_action_input: bool = False
 
     # Training (BC).
     prev_action_noise: float = 0.0  # std, normalised units, added to the previous-action input
