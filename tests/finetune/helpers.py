@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop_data.contract import DYNAMICS_DIM
+
 TINY: dict = {
     "train_window": 12,
     "burn_in": 3,
@@ -94,7 +96,7 @@ class FakeVecEnv:
         return {
             "privileged.wrench": self.rng.normal(size=(n, 12)),
             "privileged.hand_pose": self.rng.normal(0.0, 0.1, (n, 14)),
-            "privileged.dynamics": np.ones((n, 8)),
+            "privileged.dynamics": np.ones((n, DYNAMICS_DIM)),
             "active": active,
             "success": t > 4,
             "target_pose": self.rng.normal(0.0, 0.1, (n, 14)),

@@ -72,10 +72,12 @@ def test_stored_carries_reproduce_the_rollout_means(tiny_policy, seq: int) -> No
         torch.testing.assert_close(mean[v], b.old_mean[v], atol=1e-5, rtol=0)
         lp = w.actor.log_prob(mean, b.action, b.mask)
         torch.testing.assert_close(lp[v], b.old_log_prob[v], atol=1e-4, rtol=1e-5)
-        # previous-action input: 0 at episode starts, the previous mean inside an episode
+        # previous-action input: 0 at episode starts, the previous mean inside an episode (or
+        # always 0 when the policy leaves the previous action out of its inputs)
         np.testing.assert_array_equal(tr.prev_action[tr.episode_start], 0.0)
         inside = ~tr.episode_start[1:]
-        np.testing.assert_allclose(tr.prev_action[1:][inside], tr.mean[:-1][inside], atol=0)
+        want = tr.mean[:-1] if w.actor.policy.config.prev_action_input else 0.0 * tr.mean[:-1]
+        np.testing.assert_allclose(tr.prev_action[1:][inside], want[inside], atol=0)
         # released arms: the applied action is the mean on their dims
         rel = ~np.repeat(tr.active, 7, axis=-1)
         rel = np.concatenate([rel, rel], -1)

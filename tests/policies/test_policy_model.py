@@ -60,6 +60,23 @@ def test_options_keep_step_equal_to_sequence(kw: dict) -> None:
     assert (mean - outs).abs().max().item() < 1e-5
 
 
+def test_relative_mode_loss_is_the_l2_of_the_relative_output() -> None:
+    """In relative mode the joint error is weighted by (s_a / s_rel)²: the L2 of r."""
+    torch.manual_seed(0)
+    cfg = make_config(action_mode="relative", relative_action_scale=0.02)
+    policy = TeleopLSTMPolicy(cfg).eval()
+    with torch.no_grad():
+        policy.rel_a_scale.copy_(torch.linspace(0.2, 0.6, 14))
+    batch = training_batch(cfg.train_window)
+    loss = policy.forward(batch)[0]
+    with torch.no_grad():
+        mean, valid = policy.sequence_outputs(batch)
+    err = (mean - batch["action"][:, 1:]).square()
+    w = torch.cat([(policy.rel_a_scale / 0.02).square(), torch.ones(14)])
+    per_frame = (err * w).mean(-1)
+    torch.testing.assert_close(loss, per_frame[valid].mean(), rtol=1e-5, atol=0)
+
+
 def test_relative_mode_adds_the_measured_joints_back() -> None:
     """With a zero head the relative policy commands q* = q + (c_a − c_q): in normalised units
     a_n = s_q·q_n / s_a (the scales saved as buffers); the torques stay the head's (zero)."""
@@ -178,7 +195,7 @@ def test_padded_frames_contribute_nothing_to_the_loss() -> None:
 
 def test_burn_in_frames_of_mid_episode_windows_are_masked() -> None:
     torch.manual_seed(0)
-    cfg = make_config()
+    cfg = make_config(action_mode="absolute")  # the loss is then the plain L2 of the means
     policy = TeleopLSTMPolicy(cfg).eval()
     batch = training_batch(cfg.train_window)
     with torch.no_grad():

@@ -81,17 +81,22 @@ def test_lerobot_train_writes_a_checkpoint_that_reloads_strictly(
         assert action.shape == (1, 28) and torch.isfinite(action).all()
 
 
-def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_meta) -> None:
-    """A few dozen Adam steps on a fixed handful of LeRobot windows: the masked L2 loss falls."""
+@pytest.mark.parametrize(
+    "kw",
+    [{"action_mode": "absolute"}, {"action_mode": "relative", "relative_action_scale": 0.5}],
+    ids=["absolute", "relative"],
+)
+def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_meta, kw) -> None:
+    """A few dozen Adam steps on a fixed handful of LeRobot windows: the masked L2 loss falls
+    (relative mode with an offset scale of the synthetic data's size, ~0.5 rad; the default
+    0.01 rad is the spread of real IK+PD demonstrations)."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 
     torch.manual_seed(0)
-    cfg = make_config(
-        fast_windows=False
-    )  # LeRobot's own windows (the fast path: test_policy_windows)
+    cfg = make_config(fast_windows=False, **kw)  # LeRobot's windows (fast: test_policy_windows)
     ds = LeRobotDataset(
         REPO_ID, root=synthetic_root, delta_timestamps=resolve_delta_timestamps(cfg, synthetic_meta)
     )
@@ -106,7 +111,8 @@ def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_m
             break
     assert batches[0]["action"].shape == (16, cfg.train_window + 1, 28)
     assert batches[0]["observation.state"].shape == (16, cfg.train_window, 28)
-    policy = TeleopLSTMPolicy(cfg, dataset_meta=synthetic_meta).train()
+    policy = TeleopLSTMPolicy(cfg, dataset_meta=synthetic_meta, dataset_stats=synthetic_meta.stats)
+    policy.train()
     opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
     losses = []
     for step in range(90):
