@@ -42,6 +42,7 @@ an input folder without episode files).
 """
 
 
+# long: the argparse table of convert-sessions, one add_argument per option
 def convert_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="convert-sessions",

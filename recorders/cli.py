@@ -48,6 +48,7 @@ def _fail(prog: str, message: str, code: int) -> int:
 
 
 # ----------------------------------------------------------------------------- record-session
+# long: the argparse table of record-session, one add_argument per option
 def build_record_parser() -> argparse.ArgumentParser:
     """The ``record-session`` argument parser."""
     p = argparse.ArgumentParser(
