@@ -56,7 +56,9 @@ def points(result: dict) -> dict[str, dict[str, tuple[float, float, float]]]:
     return out
 
 
-def plot(curves: dict[str, list[tuple[int, dict]]], out: Path, title: str) -> None:
+def plot(
+    curves: dict[str, list[tuple[int, dict]]], out: Path, title: str, marks: list[int]
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -87,6 +89,8 @@ def plot(curves: dict[str, list[tuple[int, dict]]], out: Path, title: str) -> No
     axes[1].set_yscale("log")
     for ax in axes:
         ax.grid(alpha=0.3)
+        for m in marks:  # e.g. the end of BC / the start of a DAgger round's training
+            ax.axvline(m, color="0.5", ls="--", lw=0.8)
     axes[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
@@ -103,6 +107,14 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, required=True, help="folder of the evaluation JSON")
     ap.add_argument("--out", type=Path, default=Path("docs/bc_learning_curve.png"))
     ap.add_argument("--title", default="teleop_lstm BC: held-out closed-loop evaluation, 0 N")
+    ap.add_argument(
+        "--mark",
+        type=int,
+        action="append",
+        default=[],
+        metavar="STEP",
+        help="draw a dashed line at this step (e.g. where DAgger rounds start); repeatable",
+    )
     args = ap.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
     curves: dict[str, list[tuple[int, dict]]] = {}
@@ -118,7 +130,7 @@ def main() -> None:
             series.append((step, points(res)))
             print(label, step, json.dumps(series[-1][1]))
         curves[label] = series
-    plot(curves, args.out, args.title)
+    plot(curves, args.out, args.title, args.mark)
     print(f"bc_learning_curve: wrote {args.out}")
 
 
