@@ -16,34 +16,39 @@ from policy_helpers import REPO_ID, make_config, tiny_cli_flags
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 
 
+def train_command(root: Path, out: Path, steps: int, batch_size: int, log_freq: int) -> list[str]:
+    """``lerobot-train`` of the tiny teleop_lstm on the synthetic dataset, saving at the end."""
+    return [
+        str(LEROBOT_TRAIN),
+        "--policy.type=teleop_lstm",
+        f"--dataset.repo_id={REPO_ID}",
+        f"--dataset.root={root}",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--output_dir={out}",
+        f"--steps={steps}",
+        f"--batch_size={batch_size}",
+        f"--save_freq={steps}",
+        f"--log_freq={log_freq}",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        *tiny_cli_flags(),
+    ]
+
+
+def train_env(tmp_path: Path) -> dict[str, str]:
+    """Offline, no W&B, a private LeRobot home."""
+    home = str(tmp_path / "lerobot_home")
+    return {**os.environ, "HF_HUB_OFFLINE": "1", "HF_LEROBOT_HOME": home, "WANDB_MODE": "disabled"}
+
+
 @pytest.mark.slow
 def test_lerobot_train_writes_a_checkpoint_that_reloads_strictly(
     synthetic_root: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "bc"
-    env = {
-        **os.environ,
-        "HF_HUB_OFFLINE": "1",
-        "HF_LEROBOT_HOME": str(tmp_path / "lerobot_home"),
-        "WANDB_MODE": "disabled",
-    }
-    cmd = [
-        str(LEROBOT_TRAIN),
-        "--policy.type=teleop_lstm",
-        f"--dataset.repo_id={REPO_ID}",
-        f"--dataset.root={synthetic_root}",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        f"--output_dir={out}",
-        "--steps=20",
-        "--batch_size=4",
-        "--save_freq=20",
-        "--log_freq=10",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        *tiny_cli_flags(),
-    ]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    cmd = train_command(synthetic_root, out, steps=20, batch_size=4, log_freq=10)
+    proc = subprocess.run(cmd, env=train_env(tmp_path), capture_output=True, text=True, timeout=600)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
     losses = [float(x) for x in re.findall(r"\bloss:([0-9.]+)", log)]
@@ -60,6 +65,7 @@ def test_lerobot_train_writes_a_checkpoint_that_reloads_strictly(
         assert (ckpt / name).is_file(), name
     assert (out / "checkpoints" / "last").resolve() == ckpt.parent.resolve()
 
+    import lerobot_policy_teleop_lstm  # noqa: F401  (registers teleop_lstm in this process)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -132,36 +138,14 @@ def test_accelerate_launch_trains_on_two_cpu_processes(
     """LeRobot's own multi-process path: ``accelerate launch --cpu --num_processes 2
     lerobot-train`` with the plugin (each process binds its fast-window store) trains and saves."""
     out = tmp_path / "ddp"
-    env = {
-        **os.environ,
-        "HF_HUB_OFFLINE": "1",
-        "HF_LEROBOT_HOME": str(tmp_path / "lerobot_home"),
-        "WANDB_MODE": "disabled",
-        "OMP_NUM_THREADS": "1",
-    }
-    cmd = [
-        str(LEROBOT_TRAIN.with_name("accelerate")),
-        "launch",
-        "--cpu",
-        "--num_processes=2",
-        "--num_machines=1",
-        "--mixed_precision=no",
-        "--dynamo_backend=no",
-        str(LEROBOT_TRAIN),
-        "--policy.type=teleop_lstm",
-        f"--dataset.repo_id={REPO_ID}",
-        f"--dataset.root={synthetic_root}",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        f"--output_dir={out}",
-        "--steps=6",
-        "--batch_size=2",
-        "--save_freq=6",
-        "--log_freq=3",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        *tiny_cli_flags(),
-    ]
+    # accelerate's --cpu alone runs one process (its multi-CPU path needs MPI): launch through
+    # torchrun (--multi_gpu) and keep the processes on the CPU (gloo) with ACCELERATE_USE_CPU.
+    launch = [str(LEROBOT_TRAIN.with_name("accelerate")), "launch", "--multi_gpu"]
+    launch += ["--num_processes=2", "--num_machines=1", "--mixed_precision=no"]
+    launch += ["--dynamo_backend=no"]
+    cmd = launch + train_command(synthetic_root, out, steps=6, batch_size=2, log_freq=3)
+    env = {**train_env(tmp_path), "OMP_NUM_THREADS": "1", "ACCELERATE_USE_CPU": "1"}
+    env["CUDA_VISIBLE_DEVICES"] = ""
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
