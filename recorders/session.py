@@ -321,11 +321,15 @@ class RecordSession:
                 self._install_signals()
                 self._record(out, manifest, binding, controller, expert, recorder, result)
         finally:
-            self._restore_signals()
-            if binding.close is not None:
-                binding.close()
-            recorder.close()
-            self.status.close()
+            try:
+                if binding.close is not None:
+                    binding.close()
+                recorder.close()
+                self.status.close()
+            finally:
+                # After the shutdown, so that a repeated signal during it (uv run forwarding
+                # SIGTERM to a group that got it too) is still the same request.
+                self._restore_signals()
         result.stopped_by = self._stop
         return result
 

@@ -142,7 +142,15 @@ def test_kill_then_resume_continues_and_reloads(tiny_policy: Path, tmp_path: Pat
 @pytest.mark.slow
 def test_lerobot_train_reads_a_checkpoint(tiny_policy: Path, tmp_path: Path) -> None:
     """``lerobot-train --policy.path=<checkpoint>`` continues BC from a PPO checkpoint."""
-    from lerobot_policy_teleop_lstm.synthetic import make_synthetic_dataset
+    import importlib.util
+
+    # tests/policies/synthetic.py: the synthetic contract dataset (a test fixture, not in the
+    # plugin's wheel), loaded by path as benchmarks/bench_policy.py does
+    path = Path(__file__).resolve().parents[1] / "policies" / "synthetic.py"
+    spec = importlib.util.spec_from_file_location("synthetic_dataset", path)
+    synthetic = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(synthetic)
+    make_synthetic_dataset = synthetic.make_synthetic_dataset
 
     out = tmp_path / "run"
     run = args(tiny_policy, out)

@@ -40,6 +40,7 @@ WHEEL_FILES = {
     f"{DIST}/int8_kernel.py",
     f"{DIST}/int8_step.c",
     f"{DIST}/video_probe.py",
+    f"{DIST}/windows.py",
 }
 
 
