@@ -259,7 +259,10 @@ def test_a_full_output_folder_fails_before_the_session(tmp_path: Path) -> None:
             ["--task", "juggle"],
             "unknown task 'juggle'; valid tasks: pick_place, door, bimanual_insert",
         ),
-        (["--controller", "mpc"], "unknown controller 'mpc'; valid: ik, ik_gravity, ik_dob, policy:PATH"),
+        (
+            ["--controller", "mpc"],
+            "unknown controller 'mpc'; valid: ik, ik_gravity, ik_dob, policy:PATH",
+        ),
         (["--controller", "policy:/nowhere"], "policy:/nowhere"),
         (["--host", "0.0.0.0"], "--host: only with --input webxr"),
         (["--input", "webxr", "--cert", "c.pem"], "--cert and --key go together"),
