@@ -127,10 +127,8 @@ class WindowStore:
 def _column_2d(table: Any, key: str) -> np.ndarray:
     """A fixed-width list column of a pyarrow table as an (N, D) float32 array."""
     col = table.column(key).combine_chunks()
-    flat = col.values.to_numpy(zero_copy_only=False) if hasattr(col, "values") else None
-    if flat is None:
-        flat = np.asarray(col.flatten().to_numpy(zero_copy_only=False))
-    return flat.astype(np.float32).reshape(len(col), -1)
+    flat = col.flatten().to_numpy(zero_copy_only=False)  # respects the list offsets
+    return np.asarray(flat, dtype=np.float32).reshape(len(col), -1)
 
 
 _BOUND: dict[str, Any] = {"store": None, "root": None}
