@@ -188,7 +188,10 @@ def test_the_controller_stream_and_latency_are_in_the_mcap(e2e_run) -> None:
     assert driving and "immersive-vr" in driving[-1], driving
     summaries = [json.loads(s.removeprefix(LATENCY_LOG_PREFIX)) for s in lines]
     measured = [s for s in summaries if s["frames"] and s["frame_to_receipt_ms"]]
-    assert measured and all(s["rtt_ms"] for s in measured)
+    # A summary of a few frames (the line at the episode's end) may fall between two pings:
+    # the periodic ones (50 frames) each carry a round trip.
+    assert measured and all(s["rtt_ms"] for s in measured if s["frames"] >= 20)
+    assert any(s["rtt_ms"] for s in measured)
     assert all(s["counts"].get("dropped.schema", 0) == 0 for s in summaries)
 
 
