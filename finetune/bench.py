@@ -66,7 +66,7 @@ def make_policy(folder: Path, size: str) -> Path:
 
 def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, Any]:
     """Iterations of the real learner loop (critic warm-up off: actor and critic update)."""
-    from finetune.rollout import make_backend, worker_specs
+    from finetune.rollout import config_worker_specs, make_backend
     from finetune.train import Learner, run_iteration
 
     cfg = FinetuneConfig(
@@ -84,20 +84,7 @@ def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, A
     learner.warmup_done = True
     backend = make_backend(
         "process",
-        worker_specs(
-            cfg.env.num_envs,
-            1,
-            policy_dir=str(policy),
-            env_kind=cfg.env.kind,
-            tasks=cfg.env.tasks,
-            randomization=cfg.env.randomization,
-            reward_weights=vars(cfg.reward),
-            curriculum=cfg.curriculum,
-            steps_per_env=cfg.rollout.steps_per_env,
-            sequence_length=cfg.ppo.sequence_length,
-            std_q_rad=0.02,
-            std_tau_nm=0.5,
-        ),
+        config_worker_specs(cfg, str(policy), 1),
     )
     recs = []
     try:
@@ -155,7 +142,7 @@ def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
     wall time, frames/s through the network, and how far it moved the actor (approx-KL) and
     the critic (explained variance after the update on the same batch)."""
     from finetune.algorithms.ppo import PPO, explained_variance
-    from finetune.rollout import LocalBackend, RolloutRequest, worker_specs
+    from finetune.rollout import LocalBackend, RolloutRequest, config_worker_specs
     from finetune.storage.rollout_storage import build_sequences
     from finetune.train import Learner
 
@@ -170,22 +157,7 @@ def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
             ppo=PPOConfig(sequence_length=seq),
         )
         learner = Learner(cfg, policy)
-        backend = LocalBackend(
-            worker_specs(
-                cfg.env.num_envs,
-                1,
-                policy_dir=str(policy),
-                env_kind=cfg.env.kind,
-                tasks=cfg.env.tasks,
-                randomization=cfg.env.randomization,
-                reward_weights=vars(cfg.reward),
-                curriculum=cfg.curriculum,
-                steps_per_env=cfg.rollout.steps_per_env,
-                sequence_length=seq,
-                std_q_rad=0.02,
-                std_tau_nm=0.5,
-            )
-        )
+        backend = LocalBackend(config_worker_specs(cfg, str(policy), 1))
         traj = backend.collect(
             RolloutRequest(
                 learner.actor_weights(), np.zeros(args.num_envs), 0.5, noise_seed=0, reset_seed=0

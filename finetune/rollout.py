@@ -485,6 +485,27 @@ def worker_specs(n_envs: int, workers: int, **common: Any) -> list[WorkerSpec]:
     return [WorkerSpec(first_slot=w * per, num_envs=per, **common) for w in range(workers)]
 
 
+def config_worker_specs(cfg: Any, policy_dir: str, workers: int, **extra: Any) -> list[WorkerSpec]:
+    """The worker specs of a :class:`finetune.config.FinetuneConfig` (env, rewards, curriculum,
+    rollout length, sequence length, the actor's initial std) over ``workers`` specs; ``extra``
+    sets the remaining :class:`WorkerSpec` fields (threads, BC, verbosity)."""
+    return worker_specs(
+        cfg.env.num_envs,
+        workers,
+        policy_dir=policy_dir,
+        env_kind=cfg.env.kind,
+        tasks=cfg.env.tasks,
+        randomization=cfg.env.randomization,
+        reward_weights=vars(cfg.reward),
+        curriculum=cfg.curriculum,
+        steps_per_env=cfg.rollout.steps_per_env,
+        sequence_length=cfg.ppo.sequence_length,
+        std_q_rad=cfg.actor.std_q_rad,
+        std_tau_nm=cfg.actor.std_tau_nm,
+        **extra,
+    )
+
+
 def make_backend(name: str, specs: list[WorkerSpec]) -> Any:
     """``process`` (in-process for one worker, spawned processes otherwise) or ``ray``."""
     if name == "ray":

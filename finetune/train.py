@@ -25,7 +25,7 @@ from finetune.algorithms.ppo import PPO, explained_variance, gae, next_values_of
 from finetune.config import FinetuneConfig
 from finetune.curriculum import Curriculum
 from finetune.rewards import TERMS
-from finetune.rollout import RolloutRequest, make_backend, worker_specs
+from finetune.rollout import RolloutRequest, config_worker_specs, make_backend
 from finetune.storage.rollout_storage import Trajectories, build_sequences
 
 LOG_NAME = "train_log.jsonl"
@@ -190,19 +190,10 @@ def train(
     cfg.save(out / "finetune_config.json")
     backend = make_backend(
         cfg.rollout.backend,
-        worker_specs(
-            cfg.env.num_envs,
+        config_worker_specs(
+            cfg,
+            str(ref),
             cfg.rollout.workers,
-            policy_dir=str(ref),
-            env_kind=cfg.env.kind,
-            tasks=cfg.env.tasks,
-            randomization=cfg.env.randomization,
-            reward_weights=vars(cfg.reward),
-            curriculum=cfg.curriculum,
-            steps_per_env=cfg.rollout.steps_per_env,
-            sequence_length=cfg.ppo.sequence_length,
-            std_q_rad=cfg.actor.std_q_rad,
-            std_tau_nm=cfg.actor.std_tau_nm,
             torch_threads=cfg.torch_threads,
             need_bc=cfg.reward.imitation > 0 or cfg.actor.bc_pull > 0,
             verbose=verbose,

@@ -51,6 +51,24 @@ from teleop_data.sim import TeleopSim
 ENV_ID = "G1Teleop-v0"
 
 
+def teleop_spaces(q_lower: np.ndarray, q_upper: np.ndarray) -> tuple[spaces.Dict, spaces.Box]:
+    """One episode's (observation space, action space): the contract observations (float32,
+    unbounded) and the 28-dim action, joint targets within the joint range ``q_lower``/``q_upper``
+    (14, rad) and feed-forward torques within the torque limits (N·m)."""
+    box = lambda n: spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
+    obs = spaces.Dict(
+        {
+            OBS_VR: box(VR_DIM),
+            OBS_STATE: box(STATE_DIM),
+            OBS_TASK: box(TASK_DIM),
+            OBS_ENV: box(ENV_STATE_DIM),
+        }
+    )
+    low = np.concatenate([q_lower, -TORQUE_LIMITS]).astype(np.float32)
+    high = np.concatenate([q_upper, TORQUE_LIMITS]).astype(np.float32)
+    return obs, spaces.Box(low, high, (ACTION_DIM,), np.float32)
+
+
 class _ExternalController:
     """Stands in for a controller inside the loop: the action comes from ``step``."""
 
@@ -94,18 +112,7 @@ class G1TeleopEnv(gym.Env):
         self.sim = TeleopSim(task, visual=visual or render_mode is not None, force=fc)
         self.loop = TeleopLoop(self.sim, _ExternalController(), make_operator(task, operator))
         ix = self.sim.index
-        box = lambda n: spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
-        self.observation_space = spaces.Dict(
-            {
-                OBS_VR: box(VR_DIM),
-                OBS_STATE: box(STATE_DIM),
-                OBS_TASK: box(TASK_DIM),
-                OBS_ENV: box(ENV_STATE_DIM),
-            }
-        )
-        low = np.concatenate([ix.q_lower, -TORQUE_LIMITS]).astype(np.float32)
-        high = np.concatenate([ix.q_upper, TORQUE_LIMITS]).astype(np.float32)
-        self.action_space = spaces.Box(low, high, (ACTION_DIM,), np.float32)
+        self.observation_space, self.action_space = teleop_spaces(ix.q_lower, ix.q_upper)
         self._obs: Observation | None = None
         self._renderer = None
 

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -43,10 +42,7 @@ from teleop_data.contract import (
     PRIV_DYNAMICS,
     PRIV_HAND_POSE,
     PRIV_WRENCH,
-    STATE_DIM,
-    TASK_DIM,
     TASKS,
-    VR_DIM,
     dynamics_vector,
     validate_task,
 )
@@ -216,18 +212,11 @@ class G1TeleopVecEnv(VectorEnv):
         )
 
     def _spaces(self) -> None:
-        box = lambda k: spaces.Box(-np.inf, np.inf, (k,), np.float32)  # noqa: E731
-        self.single_observation_space = spaces.Dict(
-            {
-                OBS_VR: box(VR_DIM),
-                OBS_STATE: box(STATE_DIM),
-                OBS_TASK: box(TASK_DIM),
-                OBS_ENV: box(ENV_STATE_DIM),
-            }
+        from teleop_data.env import teleop_spaces
+
+        self.single_observation_space, self.single_action_space = teleop_spaces(
+            self._q_lo, self._q_hi
         )
-        low = np.concatenate([self._q_lo, -TORQUE_LIMITS]).astype(np.float32)
-        high = np.concatenate([self._q_hi, TORQUE_LIMITS]).astype(np.float32)
-        self.single_action_space = spaces.Box(low, high, (ACTION_DIM,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
 
