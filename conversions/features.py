@@ -12,6 +12,7 @@ from teleop_data.contract import (
     ACTION,
     FEATURE_DIMS,
     OBS_ENV,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -38,6 +39,7 @@ FEATURE_ORDER: tuple[str, ...] = (
     OBS_VR,
     OBS_STATE,
     OBS_TASK,
+    OBS_HAND,
     OBS_ENV,
     ACTION,
     PRIV_WRENCH,
@@ -47,6 +49,7 @@ FEATURE_ORDER: tuple[str, ...] = (
 
 QUAT_SLICES: dict[str, tuple[slice, ...]] = {
     OBS_VR: (slice(3, 7), slice(10, 14)),
+    OBS_HAND: (slice(3, 7), slice(10, 14)),
     PRIV_HAND_POSE: (slice(3, 7), slice(10, 14)),
     OBS_ENV: (slice(3, 7), slice(10, 14)),
 }

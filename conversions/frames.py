@@ -3,7 +3,10 @@
 What each feature of the frame at grid time t holds (the control tick at t is the tick that
 started at t; at 50 fps grid points are exactly the ticks, at lower rates every k-th tick):
 
-- ``observation.*``: the observation that tick's controller acted on (measured before the tick).
+- ``observation.*``: the observation that tick's controller acted on (measured before the tick);
+  ``observation.hand`` is forward kinematics of the frame's ``observation.state`` (the same
+  function the environment uses, :mod:`teleop_data.hand_kinematics`), so recordings made before
+  it existed convert with it too.
 - ``action``: the joint targets and feed-forward torques the PD received at that tick, after the
   safety layer (what the motors got; the controller's raw command stays in the MCAP); with
   ``action_source="expert"`` instead the expert's command for that tick's observation (the
@@ -23,6 +26,7 @@ than ``min_piece_s`` are dropped, each with a message.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -34,8 +38,10 @@ from conversions.recording import EpisodeRecording
 from conversions.resample import grid, last_at_or_before, lerp_at, slerp_at, split_on_gaps
 from teleop_data.contract import (
     ACTION,
+    ARM_JOINTS,
     DYNAMICS_PARAMS,
     OBS_ENV,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -43,6 +49,7 @@ from teleop_data.contract import (
     PRIV_HAND_POSE,
     PRIV_WRENCH,
 )
+from teleop_data.hand_kinematics import HandKinematics
 
 ACTION_SOURCES = ("executed", "expert")
 """Where ``action`` comes from: ``executed`` (what the PD received) or ``expert`` (the labels)."""
@@ -181,6 +188,12 @@ def _poses_at(t: np.ndarray, x: np.ndarray, g: np.ndarray, quats: tuple[slice, .
     return out
 
 
+@functools.cache
+def _hand_kinematics() -> HandKinematics:
+    """One forward-kinematics model per process, for ``observation.hand`` of every frame."""
+    return HandKinematics()
+
+
 def build_pieces(
     rec: EpisodeRecording,
     config: ResampleConfig,
@@ -296,12 +309,14 @@ def _resample_piece(
         OBS_VR: _poses_at(ts, src[OBS_VR], g, QUAT_SLICES[OBS_VR]),
         OBS_STATE: lerp_at(ts, src[OBS_STATE], g),
         OBS_TASK: last_at_or_before(ts, src[OBS_TASK], g, max_gap),
+        OBS_HAND: np.empty(0),  # below: from OBS_STATE
         OBS_ENV: _poses_at(ts, src[OBS_ENV], g, QUAT_SLICES[OBS_ENV]),
         ACTION: last_at_or_before(ts, src[ACTION], g, max_gap),
         PRIV_WRENCH: lerp_at(ts, src[PRIV_WRENCH], g),
         PRIV_HAND_POSE: _poses_at(ts, src[PRIV_HAND_POSE], g, QUAT_SLICES[PRIV_HAND_POSE]),
         PRIV_DYNAMICS: np.broadcast_to(dynamics, (g.size, dynamics.size)),
     }
+    frames[OBS_HAND] = _hand_kinematics().observation(frames[OBS_STATE][:, : len(ARM_JOINTS)])
     for k, v in frames.items():
         v32 = np.ascontiguousarray(v, dtype=np.float32)
         if not np.isfinite(v32).all():

@@ -238,11 +238,18 @@ class Actor:
         """(28,) current std in rad / N·m."""
         return self.policy.std.detach().numpy() * self.norm.action_scale_out
 
+    def context(self, task: Tensor, vr: Tensor, hand: Tensor) -> Tensor:
+        """The policy's context input (B, ·, C) from ``observation.task`` (·, 6),
+        ``observation.vr`` and ``observation.hand`` (·, 14): what :meth:`step` and
+        :meth:`sequence_mean` take as ``task`` (the plugin's ``context_input``)."""
+        return self.policy.context_input(task, vr, hand)
+
     @torch.no_grad()
     def step(self, vr: Tensor, state: Tensor, task: Tensor, carry: Any) -> tuple[Tensor, Any]:
-        """One frame for a batch (B, ·) of normalised inputs from an explicit ``carry`` →
-        (mean (B, 28), next carry): the computation of ``select_action``."""
-        return self.policy._step({OBS_VR: vr, OBS_STATE: state, OBS_TASK: task}, carry)
+        """One frame for a batch (B, ·) of normalised inputs (``task``: the context,
+        :meth:`context`) from an explicit ``carry`` → (mean (B, 28), next carry): the
+        computation of ``select_action``."""
+        return self.policy.step_frame(vr, state, task, carry)
 
     def sequence_mean(
         self, vr: Tensor, state: Tensor, task: Tensor, prev: Tensor, carry: Any

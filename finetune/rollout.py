@@ -40,7 +40,7 @@ from finetune.config import CurriculumConfig
 from finetune.envs import make_vec_env
 from finetune.rewards import TERMS, RewardState, compute_rewards
 from finetune.storage.rollout_storage import Trajectories
-from teleop_data.contract import OBS_STATE, OBS_TASK, OBS_VR, TASKS
+from teleop_data.contract import OBS_HAND, OBS_STATE, OBS_TASK, OBS_VR, TASKS
 
 
 @dataclass
@@ -135,7 +135,8 @@ class RolloutWorker:
         vr = torch.from_numpy(np.asarray(obs[OBS_VR], np.float32))
         st = torch.from_numpy(self.norm.state(obs[OBS_STATE]))
         task = torch.from_numpy(np.asarray(obs[OBS_TASK], np.float32))
-        return vr, st, task
+        hand = torch.from_numpy(np.asarray(obs[OBS_HAND], np.float32))
+        return vr, st, task, hand
 
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
@@ -151,7 +152,12 @@ class RolloutWorker:
             self._reset(0 if req.reset_seed is None else req.reset_seed, self.levels)
         self.env.set_alpha(self.levels)
         gen = torch.Generator().manual_seed(int(req.noise_seed))
-        buf = _Buffer(spec.steps_per_env, spec.num_envs, spec.sequence_length)
+        buf = _Buffer(
+            spec.steps_per_env,
+            spec.num_envs,
+            spec.sequence_length,
+            self.actor.policy.context_dim,
+        )
         for t in range(spec.steps_per_env):
             self._tick(t, buf, gen, req.progress)
         last = critic_observation(self._obs, self._info, self.norm)
@@ -161,11 +167,13 @@ class RolloutWorker:
         obs, info = self._obs, self._info
         if t % self.spec.sequence_length == 0:
             buf.carries.append(carry_to_numpy(self.carry))
-        vr, st, task = self._inputs(obs)
+        vr, st, obs_task, hand = self._inputs(obs)
+        task = self.actor.context(obs_task, vr, hand)  # stored: the update's sequence input
         prev = self.carry.last_action.clone()
         mean, carry = self.actor.step(vr, st, task, self.carry)
         if self.bc is not None:
-            bc_mean, bc_carry = self.bc.step(vr, st, task, self.bc_carry)
+            bc_ctx = self.bc.context(obs_task, vr, hand)
+            bc_mean, bc_carry = self.bc.step(vr, st, bc_ctx, self.bc_carry)
         else:
             bc_mean, bc_carry = mean, None
         active = np.asarray(info["active"], dtype=bool)
@@ -229,7 +237,7 @@ class RolloutWorker:
 
     def _restart_rows(self, rows: np.ndarray, nobs: dict, ninfo: dict) -> None:
         """Fresh carries, holds and reward memory for the slots whose episode just began."""
-        vr, st, _ = self._inputs({k: v[rows] for k, v in nobs.items()})
+        vr, st = self._inputs({k: v[rows] for k, v in nobs.items()})[:2]
         self.carry = carry_set_rows(self.carry, rows, start_carry(self.actor.policy, vr, st))
         if self.bc is not None:
             self.bc_carry = carry_set_rows(self.bc_carry, rows, start_carry(self.bc.policy, vr, st))
@@ -301,7 +309,7 @@ class _EpisodeAccumulator:
 class _Buffer:
     """Preallocated (T, N, ·) arrays of one collection step."""
 
-    def __init__(self, t_len: int, n: int, seq_len: int) -> None:
+    def __init__(self, t_len: int, n: int, seq_len: int, context_dim: int) -> None:
         from finetune.actor_critic import CRITIC_DIM
 
         f32 = np.float32
@@ -309,7 +317,7 @@ class _Buffer:
         self.a = {
             "vr": np.zeros((t_len, n, 14), f32),
             "state": np.zeros((t_len, n, 28), f32),
-            "task": np.zeros((t_len, n, 6), f32),
+            "task": np.zeros((t_len, n, context_dim), f32),  # the actor's context input
             "prev_action": np.zeros((t_len, n, 28), f32),
             "action": np.zeros((t_len, n, 28), f32),
             "mean": np.zeros((t_len, n, 28), f32),

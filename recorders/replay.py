@@ -147,7 +147,7 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
     Returns the expert's joint targets (n, 14) rad and τ_ff (n, 14) N·m, and the largest
     |re-simulated − recorded| ``observation.state`` (the check that the states agree). Stops
     at the first missing tick."""
-    from teleop_data.contract import Observation, pack_state
+    from teleop_data.contract import Observation, pack_hand, pack_state
     from teleop_data.controllers import make_controller
 
     run = _load(path)
@@ -164,6 +164,7 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
             vr=np.array(t.observation_vr),
             state=pack_state(q, qd),
             task=np.array(t.observation_task),
+            hand=pack_hand(*sim.hand_poses()),
             environment_state=sim.environment_state(),
         )
         state_dev = max(state_dev, float(np.max(np.abs(obs.state - t.observation_state))))

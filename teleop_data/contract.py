@@ -19,6 +19,11 @@ Features
 ``observation.task`` (6)
     task one-hot (3, order :data:`TASKS`), left and right gripper commands in [0, 1] (2),
     engaged (1): 1.0 when at least one arm's clutch is engaged.
+``observation.hand`` (14)
+    left then right palm pose, position (3) + quaternion (4), from forward kinematics of the
+    joint positions in ``observation.state`` (so with their encoder noise, if any):
+    :class:`teleop_data.hand_kinematics.HandKinematics`. Without noise it equals the true palm
+    pose at the start of the tick.
 ``action`` (28)
     14 joint position targets (rad), then 14 feed-forward torques (N·m).
 ``observation.environment_state`` (16)
@@ -39,6 +44,8 @@ from teleop_lstm_constants import (
     ACTION,
     ACTION_DIM,
     ARM_JOINTS,
+    HAND_DIM,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -106,6 +113,7 @@ FEATURE_DIMS: dict[str, int] = {
     OBS_VR: VR_DIM,
     OBS_STATE: STATE_DIM,
     OBS_TASK: TASK_DIM,
+    OBS_HAND: HAND_DIM,
     OBS_ENV: ENV_STATE_DIM,
     ACTION: ACTION_DIM,
     PRIV_WRENCH: WRENCH_DIM,
@@ -120,6 +128,7 @@ def _feature_names() -> dict[str, list[str]]:
         OBS_VR: pose,
         OBS_STATE: [f"{j}.pos" for j in ARM_JOINTS] + [f"{j}.vel" for j in ARM_JOINTS],
         OBS_TASK: [*TASKS, "left_gripper", "right_gripper", "engaged"],
+        OBS_HAND: pose,
         OBS_ENV: [
             *(f"box_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
             *(f"rod_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
@@ -178,6 +187,18 @@ def unpack_vr(vr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v[..., :3], v[..., 3:]
 
 
+def pack_hand(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """Palm positions (…, 2, 3) m and quaternions (…, 2, 4) → ``observation.hand`` (…, 14):
+    left position, left quaternion, right position, right quaternion."""
+    pos, quat = np.asarray(pos), np.asarray(quat)
+    if pos.shape[-2:] != (2, 3) or quat.shape[-2:] != (2, 4) or pos.shape[:-2] != quat.shape[:-2]:
+        raise ValueError(
+            f"pack_hand needs positions (…, 2, 3) and quaternions (…, 2, 4) with the same leading "
+            f"shape, got {pos.shape} and {quat.shape}"
+        )
+    return np.concatenate([pos, quat], axis=-1).reshape(*pos.shape[:-2], HAND_DIM)
+
+
 def pack_state(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """(14,) positions and (14,) velocities → ``observation.state`` (28,)."""
     return np.concatenate([q, qd])
@@ -205,6 +226,7 @@ class Observation:
     vr: np.ndarray  # (14,)
     state: np.ndarray  # (28,)
     task: np.ndarray  # (6,)
+    hand: np.ndarray  # (14,) palm poses from forward kinematics of state's joint positions
     environment_state: np.ndarray  # (16,)
 
     def as_dict(self) -> dict[str, np.ndarray]:
@@ -212,5 +234,6 @@ class Observation:
             OBS_VR: self.vr,
             OBS_STATE: self.state,
             OBS_TASK: self.task,
+            OBS_HAND: self.hand,
             OBS_ENV: self.environment_state,
         }

@@ -15,7 +15,15 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
-from teleop_data.contract import OBS_STATE, OBS_TASK, OBS_VR, Observation, split_action, unpack_vr
+from teleop_data.contract import (
+    OBS_HAND,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    Observation,
+    split_action,
+    unpack_vr,
+)
 from teleop_data.dob import DOBConfig, MomentumObserver, compensation
 from teleop_data.ik import ArmIK, IKConfig
 from teleop_data.robot import GRIPPER_OPEN_M, RobotIndex, build_robot_spec
@@ -271,6 +279,7 @@ class PolicyController:
             OBS_VR: torch.from_numpy(np.asarray(obs.vr, dtype=np.float32)[None]),
             OBS_STATE: torch.from_numpy(np.asarray(obs.state, dtype=np.float32)[None]),
             OBS_TASK: torch.from_numpy(np.asarray(obs.task, dtype=np.float32)[None]),
+            OBS_HAND: torch.from_numpy(np.asarray(obs.hand, dtype=np.float32)[None]),
         }
         with torch.inference_mode():
             action = self.postprocessor(self.policy.select_action(self.preprocessor(batch)))

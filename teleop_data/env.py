@@ -26,7 +26,9 @@ from gymnasium import spaces
 from teleop_data.contract import (
     ACTION_DIM,
     ENV_STATE_DIM,
+    HAND_DIM,
     OBS_ENV,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -61,6 +63,7 @@ def teleop_spaces(q_lower: np.ndarray, q_upper: np.ndarray) -> tuple[spaces.Dict
             OBS_VR: box(VR_DIM),
             OBS_STATE: box(STATE_DIM),
             OBS_TASK: box(TASK_DIM),
+            OBS_HAND: box(HAND_DIM),
             OBS_ENV: box(ENV_STATE_DIM),
         }
     )

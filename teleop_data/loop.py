@@ -11,7 +11,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+from teleop_data.contract import Observation, pack_hand, pack_state, pack_task, pack_vr
 from teleop_data.controllers import Controller
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import InputVerdict, SafetyConfig, SafetyLayer
@@ -195,6 +195,7 @@ class TeleopLoop:
             vr=pack_vr(verdict.target_pos, verdict.target_quat),
             state=pack_state(q, qd),
             task=pack_task(sim.task.name, self._grippers, engaged),
+            hand=pack_hand(scene.hand_pos, scene.hand_quat),  # FK of q (no encoder noise here)
             environment_state=sim.environment_state(),
         )
         self._pending = PendingTick(t, frames, events, engaged, verdict, obs)

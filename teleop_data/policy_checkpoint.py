@@ -32,6 +32,7 @@ from teleop_data.contract import (
     ACTION,
     ACTION_DIM,
     FEATURE_DIMS,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -225,7 +226,8 @@ def load_processors(folder: Path, config: Any, device: str, label: str) -> tuple
 # ---------------------------------------------------------------- 5. inference dtype and probe
 def neutral_batch() -> dict[str, Any]:
     """One plausible frame (1, D) float32: both hands at the torso origin with identity
-    orientation, joints at zero and at rest, the first task, grippers open, not engaged."""
+    orientation (targets and measured palms alike), joints at zero and at rest, the first task,
+    grippers open, not engaged."""
     import torch
 
     vr = np.tile([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], 2)
@@ -235,7 +237,7 @@ def neutral_batch() -> dict[str, Any]:
     state = np.zeros(FEATURE_DIMS[OBS_STATE])
     return {
         k: torch.from_numpy(v.astype(np.float32)[None])
-        for k, v in ((OBS_VR, vr), (OBS_STATE, state), (OBS_TASK, task))
+        for k, v in ((OBS_VR, vr), (OBS_STATE, state), (OBS_TASK, task), (OBS_HAND, vr))
     }
 
 

@@ -36,6 +36,7 @@ from teleop_data.contract import (
     DYNAMICS_INDEX,
     ENV_STATE_DIM,
     OBS_ENV,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -44,9 +45,11 @@ from teleop_data.contract import (
     PRIV_WRENCH,
     TASKS,
     dynamics_vector,
+    pack_hand,
     validate_task,
 )
 from teleop_data.forces import ForceConfig
+from teleop_data.hand_kinematics import HandKinematics
 from teleop_data.loop import EVENT_BUTTONS
 from teleop_data.operators import OperatorConfig, ScriptedOperator, make_operator
 from teleop_data.randomization import RandomizationConfig
@@ -241,6 +244,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._episode_seed = np.zeros(n, dtype=np.int64)
         self._noise_amp = np.zeros(n)
+        self._hand_fk: HandKinematics | None = None  # built at the first noisy observation
         self._dynamics = np.tile(dynamics_vector(), (n, 1))
         self._wrench = np.zeros((n, 12))
 
@@ -463,8 +467,10 @@ class G1TeleopVecEnv(VectorEnv):
             self._target_quat[k] = v.target_quat
             self._ok[k] = v.ok
         q = self._q
+        hand_pos, hand_quat = self._hand_pos, self._hand_quat  # FK of the true q
         if self._noise_amp.any():
             q = q + self._noise_rng.uniform(-1.0, 1.0, q.shape) * self._noise_amp[:, None]
+            hand_pos, hand_quat = self._noisy_hand_poses(q)
         vr = np.concatenate(
             [
                 self._target_pos[:, 0],
@@ -486,8 +492,20 @@ class G1TeleopVecEnv(VectorEnv):
             OBS_VR: vr.astype(np.float32),
             OBS_STATE: np.concatenate([q, self._qd], axis=1).astype(np.float32),
             OBS_TASK: task.astype(np.float32),
+            OBS_HAND: pack_hand(hand_pos, hand_quat).astype(np.float32),
             OBS_ENV: self._env_state.astype(np.float32),
         }
+
+    def _noisy_hand_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``observation.hand`` follows the noisy encoders: forward kinematics of the observed
+        q (N, 14) for the episodes with encoder noise (a loop over them, ~25 µs each, only while
+        that randomisation is on); the others keep their true palm poses (N, 2, 3), (N, 2, 4)."""
+        if self._hand_fk is None:
+            self._hand_fk = HandKinematics()
+        noisy = np.flatnonzero(self._noise_amp)
+        pos, quat = self._hand_pos.copy(), self._hand_quat.copy()
+        pos[noisy], quat[noisy] = self._hand_fk.poses(q[noisy])
+        return pos, quat
 
     def _info(self, held: np.ndarray, tau: np.ndarray) -> dict[str, Any]:
         hp = np.concatenate(

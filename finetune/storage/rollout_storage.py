@@ -28,7 +28,7 @@ class Trajectories:
 
     vr: np.ndarray  # (T, N, 14) observation.vr (m, unit quaternions)
     state: np.ndarray  # (T, N, 28) observation.state, normalised
-    task: np.ndarray  # (T, N, 6) observation.task
+    task: np.ndarray  # (T, N, C) the actor's context input (observation.task [+ hand error])
     prev_action: np.ndarray  # (T, N, 28) previous mean the actor saw (0 at an episode start)
     action: np.ndarray  # (T, N, 28) applied action, normalised (mean on released arms)
     mean: np.ndarray  # (T, N, 28) actor mean at collection

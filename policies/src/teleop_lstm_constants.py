@@ -41,20 +41,26 @@ N_JOINTS = len(ARM_JOINTS)  # 14
 OBS_VR = "observation.vr"
 OBS_STATE = "observation.state"
 OBS_TASK = "observation.task"
+OBS_HAND = "observation.hand"
 ACTION = "action"
 
 VR_DIM = 2 * (3 + 4)  # per hand: target position (3, m) + quaternion wxyz (4)
 STATE_DIM = 2 * N_JOINTS  # joint positions (rad), then velocities (rad/s)
 TASK_DIM = len(TASKS) + 2 + 1  # task one-hot, gripper commands in [0, 1] (2), engaged flag
+HAND_DIM = 2 * (3 + 4)  # per hand: measured palm position (3, m) + quaternion wxyz (4)
 ACTION_DIM = 2 * N_JOINTS  # joint position targets (rad), then feed-forward torques (N·m)
 
-POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
-"""The features a policy may read, in this order; everything else in a dataset is not an input."""
+POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK, OBS_HAND)
+"""The features a policy may read, in this order; everything else in a dataset is not an input.
+``observation.hand`` is the palm pose that forward kinematics gives for the measured joint
+positions of ``observation.state`` (what the robot's own kinematics reports, never a true pose
+the robot could not know); a policy may leave it out (``teleop_lstm``'s ``hand_input``)."""
 
 POLICY_FEATURE_DIMS: dict[str, int] = {
     OBS_VR: VR_DIM,
     OBS_STATE: STATE_DIM,
     OBS_TASK: TASK_DIM,
+    OBS_HAND: HAND_DIM,
     ACTION: ACTION_DIM,
 }
 """Length of each policy input and of the action (every one a flat float32 vector)."""

@@ -82,8 +82,11 @@ class FakeVecEnv:
         task = np.zeros((n, 6))
         task[:, 0] = 1.0
         task[:, 5] = 1.0
+        hand = vr.copy()
+        hand[..., :3] += 0.01 * self.rng.normal(size=(n, 2, 3))
         return {
             "observation.vr": vr.reshape(n, 14).astype(np.float32),
+            "observation.hand": hand.reshape(n, 14).astype(np.float32),
             "observation.state": self.rng.normal(0.0, 0.3, (n, 28)).astype(np.float32),
             "observation.task": task.astype(np.float32),
             "observation.environment_state": np.zeros((n, 16), np.float32),

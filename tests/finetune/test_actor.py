@@ -34,9 +34,12 @@ def frames(n: int, b: int, seed: int = 0) -> list[dict[str, torch.Tensor]]:
         vr = torch.randn(b, 2, 7, generator=g)
         vr[..., :3] *= 0.1
         vr[..., 3:] /= vr[..., 3:].norm(dim=-1, keepdim=True)
+        hand = vr.clone()
+        hand[..., :3] += 0.03 * torch.randn(b, 2, 3, generator=g)
         out.append(
             {
                 "observation.vr": vr.reshape(b, 14),
+                "observation.hand": hand.reshape(b, 14),
                 "observation.state": torch.randn(b, 28, generator=g),
                 "observation.task": torch.rand(b, 6, generator=g),
             }
@@ -56,9 +59,8 @@ def test_actor_mean_equals_select_action(loaded) -> None:
     prev = []
     for f in fs:
         prev.append(carry.last_action)
-        m, carry = actor.step(
-            f["observation.vr"], f["observation.state"], f["observation.task"], carry
-        )
+        ctx = actor.context(f["observation.task"], f["observation.vr"], f["observation.hand"])
+        m, carry = actor.step(f["observation.vr"], f["observation.state"], ctx, carry)
         step.append(m)
     step = torch.stack(step, 1)
     torch.testing.assert_close(step, ref, atol=1e-6, rtol=0)
@@ -67,9 +69,8 @@ def test_actor_mean_equals_select_action(loaded) -> None:
     prev = torch.stack(prev, 1)
     c0 = start_carry(policy, fs[0]["observation.vr"], fs[0]["observation.state"])
     with torch.no_grad():
-        mean = actor.sequence_mean(
-            seq["observation.vr"], seq["observation.state"], seq["observation.task"], prev, c0
-        )
+        ctx = actor.context(seq["observation.task"], seq["observation.vr"], seq["observation.hand"])
+        mean = actor.sequence_mean(seq["observation.vr"], seq["observation.state"], ctx, prev, c0)
     torch.testing.assert_close(mean, ref, atol=1e-6, rtol=0)
 
 

@@ -119,6 +119,10 @@ def test_kill_then_resume_continues_and_reloads(tiny_policy: Path, tmp_path: Pat
         ),
         state=pack_state(q0, np.zeros(14)),
         task=pack_task("door", np.zeros(2), np.array([True, True])),
+        hand=pack_vr(
+            np.array([[0.29, 0.2, 0.1], [0.3, -0.21, 0.1]]),
+            np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]),
+        ),
         environment_state=np.zeros(16),
     )
     q, tau = ctrl.act(obs, np.array([True, True]))

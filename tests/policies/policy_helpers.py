@@ -44,16 +44,22 @@ def make_config(tiny: bool = True, **overrides):
 
 def random_frames(n: int, batch: int = 2, seed: int = 0) -> list[dict[str, torch.Tensor]]:
     """``n`` frames of normalised-looking policy inputs (B, D): unit quaternions in the VR
-    targets, one-hot-like task context."""
+    targets and the measured palms (a few cm and degrees off the targets), one-hot-like task
+    context."""
     g = torch.Generator().manual_seed(seed)
     frames = []
     for _ in range(n):
         vr = torch.randn(batch, 2, 7, generator=g)
         vr[..., :3] *= 0.1
         vr[..., 3:] /= vr[..., 3:].norm(dim=-1, keepdim=True)
+        hand = vr.clone()
+        hand[..., :3] += 0.03 * torch.randn(batch, 2, 3, generator=g)
+        hand[..., 3:] += 0.05 * torch.randn(batch, 2, 4, generator=g)
+        hand[..., 3:] /= hand[..., 3:].norm(dim=-1, keepdim=True)
         frames.append(
             {
                 "observation.vr": vr.reshape(batch, 14),
+                "observation.hand": hand.reshape(batch, 14),
                 "observation.state": torch.randn(batch, 28, generator=g),
                 "observation.task": torch.rand(batch, 6, generator=g),
             }

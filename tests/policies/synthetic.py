@@ -19,6 +19,7 @@ from teleop_data.contract import (
     ACTION,
     DYNAMICS_DIM,
     OBS_ENV,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -89,6 +90,8 @@ def synthetic_episode(rng: np.random.Generator, n: int, task: str) -> dict[str, 
         OBS_TASK: np.concatenate(
             [np.tile(np.eye(len(TASKS))[k], (n, 1)), grippers, engaged[:, None]], 1
         ),
+        # The "measured palm": the target one frame late (the joints lag their targets).
+        OBS_HAND: np.concatenate([vr[:1], vr[:-1]]),
         OBS_ENV: env,
         ACTION: np.concatenate([a_q, tau], 1),
         PRIV_WRENCH: rng.normal(0.0, 1.0, (n, 12)),

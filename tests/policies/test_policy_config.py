@@ -12,7 +12,7 @@ from lerobot_policy_teleop_lstm.configuration_teleop_lstm import TeleopLSTMConfi
 from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
 from policy_helpers import make_config
 
-DEFAULT_PARAMS = 2_493_304
+DEFAULT_PARAMS = 2_494_072  # 2,493,304 without the hand-error inputs (12 × 64 weights)
 
 
 def test_plugin_discovered_by_lerobot() -> None:
@@ -105,7 +105,19 @@ def test_validate_features_keeps_only_policy_inputs() -> None:
     c = make_config()
     c.input_features["observation.environment_state"] = PolicyFeature(FeatureType.ENV, (16,))
     c.validate_features()
-    assert list(c.input_features) == ["observation.vr", "observation.state", "observation.task"]
+    base = ["observation.vr", "observation.state", "observation.task"]
+    assert list(c.input_features) == [*base, "observation.hand"]
+    c = make_config(hand_input=False)
+    c.validate_features()
+    assert list(c.input_features) == base  # the paper's inputs: observation.hand dropped
+
+
+def test_a_dataset_without_observation_hand_says_how_to_fix() -> None:
+    c = make_config()
+    del c.input_features["observation.hand"]
+    with pytest.raises(ValueError, match="re-run convert-sessions.*hand_input=false"):
+        c.validate_features()
+    make_config(hand_input=False).validate_features()  # no hand needed without it
 
 
 def test_validate_features_rejects_missing_or_wrong_shapes() -> None:

@@ -43,6 +43,7 @@ def test_act_returns_float64_and_holds_inactive_arms(tiny_checkpoint: Path) -> N
         vr=pack_vr(pos, quat),
         state=pack_state(q0, np.zeros(14)),
         task=pack_task("door", np.zeros(2), np.array([True, False])),
+        hand=pack_vr(pos - 0.01, quat),
         environment_state=np.zeros(16),
     )
     q, tau = ctrl.act(obs, np.array([False, True]))

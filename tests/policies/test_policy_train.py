@@ -71,7 +71,12 @@ def test_lerobot_train_writes_a_checkpoint_that_reloads_strictly(
 
     cfg = PreTrainedConfig.from_pretrained(ckpt)
     assert cfg.type == "teleop_lstm" and cfg.lstm_hidden == 24
-    assert list(cfg.input_features) == ["observation.vr", "observation.state", "observation.task"]
+    assert list(cfg.input_features) == [
+        "observation.vr",
+        "observation.state",
+        "observation.task",
+        "observation.hand",
+    ]
     policy = get_policy_class(cfg.type).from_pretrained(ckpt, config=cfg, strict=True)
     pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
 

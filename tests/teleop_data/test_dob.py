@@ -163,7 +163,7 @@ def test_a_recording_wrapper_passes_the_applied_torque_on(caplog) -> None:
 
 
 def test_ik_dob_warns_when_nobody_tells_it_the_torque(caplog) -> None:
-    from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+    from teleop_data.contract import Observation, pack_hand, pack_state, pack_task, pack_vr
 
     ctrl = make_controller("ik_dob")
     sim = TeleopSim("door")
@@ -175,6 +175,7 @@ def test_ik_dob_warns_when_nobody_tells_it_the_torque(caplog) -> None:
             vr=pack_vr(*sim.hand_poses()),
             state=pack_state(q, qd),
             task=pack_task("door", np.zeros(2), np.ones(2, dtype=bool)),
+            hand=pack_hand(*sim.hand_poses()),
             environment_state=sim.environment_state(),
         )
         q_target, tau = ctrl.act(obs, np.ones(2, dtype=bool))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
+from teleop_data.contract import Observation, pack_hand, pack_state, pack_task, pack_vr
 from teleop_data.controllers import IKController
 from teleop_data.ik import ArmIK, IKConfig
 from teleop_data.robot import CONTROL_DT, HOME_Q
@@ -107,6 +107,7 @@ def run_loop(sim: TeleopSim, controller: IKController, offset: np.ndarray, secon
             vr=pack_vr(target, q0),
             state=pack_state(q, qd),
             task=pack_task("pick_place", grippers, active),
+            hand=pack_hand(*sim.hand_poses()),
             environment_state=sim.environment_state(),
         )
         q_target, tau_ff = controller.act(obs, active)

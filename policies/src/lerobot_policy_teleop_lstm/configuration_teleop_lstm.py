@@ -1,9 +1,11 @@
 """Configuration of the ``teleop_lstm`` policy (a LeRobot 0.6.1 ``PreTrainedConfig``).
 
 Inputs (contract: :mod:`teleop_lstm_constants`): ``observation.vr`` (14), ``observation.state``
-(28) and ``observation.task`` (6); output ``action`` (28: 14 joint position targets in rad, then 14
-feed-forward torques in N·m). ``observation.environment_state`` and the ``privileged.*`` features of
-the dataset are never inputs: :meth:`TeleopLSTMConfig.validate_features` drops them.
+(28), ``observation.task`` (6) and, with ``hand_input`` (the default), ``observation.hand`` (14:
+the palm poses that forward kinematics gives for the measured joints); output ``action`` (28:
+14 joint position targets in rad, then 14 feed-forward torques in N·m).
+``observation.environment_state`` and the ``privileged.*`` features of the dataset are never
+inputs: :meth:`TeleopLSTMConfig.validate_features` drops them.
 
 Training samples are windows of ``train_window`` frames (``observation_delta_indices``) and
 ``train_window + 1`` actions (``action_delta_indices``: the extra, older action is the "previous
@@ -20,6 +22,8 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 from teleop_lstm_constants import (
     ACTION,
     ACTION_DIM,
+    HAND_DIM,
+    OBS_HAND,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -44,6 +48,7 @@ def contract_policy_features() -> tuple[dict[str, PolicyFeature], dict[str, Poli
         OBS_VR: PolicyFeature(type=FeatureType.STATE, shape=(VR_DIM,)),
         OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
         OBS_TASK: PolicyFeature(type=FeatureType.STATE, shape=(TASK_DIM,)),
+        OBS_HAND: PolicyFeature(type=FeatureType.STATE, shape=(HAND_DIM,)),
     }
     outputs = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     return inputs, outputs
@@ -63,13 +68,16 @@ class TeleopLSTMConfig(PreTrainedConfig):
     """LSTM teleoperation policy: VR-target encoder, proprioception MLP over a short history,
     task encoder, an MLP trunk, an LSTM, and a Gaussian head (mean + learned log-std).
 
-    Sizes (the defaults give 2,493,304 parameters):
+    Sizes (the defaults give 2,494,072 parameters; 2,493,304 with ``hand_input=False``):
 
     - ``vr_dims``: encoder of the relative VR encoding (30 values: per hand position, 6-D rotation,
       velocity and angular velocity of the target, see the modeling module).
     - ``proprio_dims``: MLP over ``history`` steps of (joint positions 14, velocities 14, previous
       action 28), newest first.
-    - ``task_dims``: encoder of ``observation.task`` (6).
+    - ``task_dims``: encoder of the context: ``observation.task`` (6) and, with ``hand_input``,
+      the tracking error between the VR targets and the measured palm poses (12: per hand the
+      position error / ``hand_error_scale_m`` and the rotation error / ``hand_error_scale_rad``,
+      see :func:`~.modeling_teleop_lstm.hand_error`).
     - ``trunk_dims``: the paper's hidden layers of 512 and 256 over the concatenated encodings.
     - ``lstm_hidden`` × ``lstm_layers``: the recurrent core; ``head_dims``: MLP to the 28 outputs.
 
@@ -123,6 +131,14 @@ class TeleopLSTMConfig(PreTrainedConfig):
     relative_action_scale: float = 0.01
     # The previous action among the proprioception inputs (False: always zero, train and rollout).
     prev_action_input: bool = False
+    # Read observation.hand (palm poses by forward kinematics of the measured joints) and feed
+    # the tracking error target − palm to the context encoder: the error a person watches, so
+    # the relative output can act on it directly (docs/design.md § Policy, "observation.hand").
+    # False: the paper's inputs (the network must learn the arm's kinematics itself).
+    hand_input: bool = True
+    # m and rad per unit of the tracking-error inputs (hand_input).
+    hand_error_scale_m: float = 0.02
+    hand_error_scale_rad: float = 0.1
 
     # Training (BC).
     prev_action_noise: float = 0.0  # std, normalised units, added to the previous-action input
@@ -180,7 +196,7 @@ class TeleopLSTMConfig(PreTrainedConfig):
                 f"TeleopLSTMConfig.action_mode must be one of {', '.join(ACTION_MODES)}, "
                 f"got {self.action_mode!r}"
             )
-        for name in ("prev_action_input", "fast_windows"):
+        for name in ("prev_action_input", "fast_windows", "hand_input"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"TeleopLSTMConfig.{name} must be true or false, got {getattr(self, name)!r}"
@@ -190,6 +206,8 @@ class TeleopLSTMConfig(PreTrainedConfig):
             "min_std",
             "min_std_tau",
             "relative_action_scale",
+            "hand_error_scale_m",
+            "hand_error_scale_rad",
             "optimizer_lr",
             "scheduler_decay_lr",
         ):
@@ -258,22 +276,36 @@ class TeleopLSTMConfig(PreTrainedConfig):
             decay_lr=self.scheduler_decay_lr,
         )
 
+    @property
+    def policy_inputs(self) -> tuple[str, ...]:
+        """The input features this configuration reads, in contract order."""
+        return tuple(k for k in POLICY_INPUTS if self.hand_input or k != OBS_HAND)
+
     def validate_features(self) -> None:
-        """Keep only the contract's policy inputs and check their shapes (and the action's)."""
+        """Keep only the policy inputs this configuration reads and check their shapes (and the
+        action's)."""
         expected_in, expected_out = contract_policy_features()
         have = dict(self.input_features or {})
-        missing = [k for k in POLICY_INPUTS if k not in have]
+        wanted = self.policy_inputs
+        missing = [k for k in wanted if k not in have]
         if missing:
-            raise ValueError(
-                f"teleop_lstm needs input features {', '.join(POLICY_INPUTS)}; missing "
-                f"{', '.join(missing)} (have: {', '.join(have) or 'none'})"
+            hint = (
+                f" ({OBS_HAND} is in datasets converted since it was added: re-run "
+                "convert-sessions, or train with --policy.hand_input=false)"
+                if OBS_HAND in missing
+                else ""
             )
-        for k, ft in expected_in.items():
+            raise ValueError(
+                f"teleop_lstm needs input features {', '.join(wanted)}; missing "
+                f"{', '.join(missing)} (have: {', '.join(have) or 'none'}){hint}"
+            )
+        for k in wanted:
+            ft = expected_in[k]
             if tuple(have[k].shape) != ft.shape:
                 raise ValueError(
                     f"teleop_lstm input {k} must have shape {ft.shape}, got {tuple(have[k].shape)}"
                 )
-        self.input_features = {k: have[k] for k in POLICY_INPUTS}
+        self.input_features = {k: have[k] for k in wanted}
         out = dict(self.output_features or {})
         if ACTION not in out or tuple(out[ACTION].shape) != expected_out[ACTION].shape:
             got = tuple(out[ACTION].shape) if ACTION in out else None

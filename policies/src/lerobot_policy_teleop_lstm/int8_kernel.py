@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from teleop_lstm_constants import ACTION_DIM, STATE_DIM, TASK_DIM, VR_DIM
+from teleop_lstm_constants import ACTION_DIM, STATE_DIM, VR_DIM
 from torch import Tensor, nn
 
 if TYPE_CHECKING:
@@ -244,7 +244,8 @@ class Int8Step:
         m.q16 = self._array(np.zeros(kmax, np.int16))  # the int16 activations of one layer
         m.acc = self._array(np.zeros(-(-wmax // N_ALIGN) * N_ALIGN, np.int32))
         m.n_lstm, m.hidden, m.history, m.act = n_lstm, hd, cfg.history, act
-        m.action_dim, m.state_dim, m.task_dim, m.vr_dim = ACTION_DIM, STATE_DIM, TASK_DIM, VR_DIM
+        m.action_dim, m.state_dim, m.vr_dim = ACTION_DIM, STATE_DIM, VR_DIM
+        m.task_dim = policy.context_dim  # the context: observation.task (+ the hand error)
         self._model = m
         self._model_ptr = ctypes.addressof(m)
         self.history, self.hidden, self.n_lstm = cfg.history, hd, n_lstm

@@ -12,7 +12,11 @@ Per control frame (50 Hz) the network sees
   changes carry the operator's motion independently of where the hand happens to be.
 - **Proprioception** (``history`` × 56): joint positions, velocities and the previous action, for
   the current frame and the ``history − 1`` before it, newest first (normalised units).
-- **Task context** (6): ``observation.task`` as it is.
+- **Context** (6 or 18): ``observation.task`` as it is and, with ``hand_input``, the tracking
+  error of each hand (12, :func:`hand_error`): the VR target against ``observation.hand``, the
+  palm pose forward kinematics gives for the measured joints. Without it the network has to
+  learn the arm's kinematics to know how far the hand is from its target (the paper's inputs);
+  with it the relative output can act on the error it sees (docs/design.md § Policy).
 
 Encoders → concatenation → MLP trunk (512, 256) → LSTM → head → the mean of a Gaussian over the
 normalised action (14 joint position targets, 14 feed-forward torques); a learned, state-independent
@@ -33,7 +37,15 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
-from teleop_lstm_constants import ACTION, ACTION_DIM, OBS_STATE, OBS_TASK, OBS_VR, TASK_DIM
+from teleop_lstm_constants import (
+    ACTION,
+    ACTION_DIM,
+    OBS_HAND,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    TASK_DIM,
+)
 from torch import Tensor, nn
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
@@ -44,6 +56,7 @@ if TYPE_CHECKING:
 N_JOINTS = ACTION_DIM // 2
 FRAME_DIM = 2 * N_JOINTS + ACTION_DIM  # q, q̇ (normalised state) and the previous action
 VR_FEATURES = 30
+HAND_ERROR_FEATURES = 12
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
@@ -144,6 +157,25 @@ def vr_encoding(vr: Tensor, vr_prev: Tensor, lin: Tensor, quad: Tensor) -> Tenso
     return torch.cat([x @ lin, r6, omega], dim=-1)
 
 
+def hand_error(vr: Tensor, hand: Tensor, scale_m: float, scale_rad: float) -> Tensor:
+    """Tracking error of the VR targets (…, 14) against the measured palm poses (…, 14), both
+    left then right position (m) + quaternion (wxyz), torso frame → (…, 12).
+
+    Layout: position errors target − palm (6: left, right) / ``scale_m``, then rotation errors
+    (6: per hand 2·w·v of q_target ⊗ q_palm*, i.e. sin θ times the axis of the rotation that
+    takes the palm to the target, torso frame) / ``scale_rad``. Even in both quaternions' signs.
+    """
+    t, p = vr.unflatten(-1, (2, 7)), hand.unflatten(-1, (2, 7))
+    dp = (t[..., :3] - p[..., :3]) / scale_m
+    qt = t[..., 3:] * torch.rsqrt((t[..., 3:] ** 2).sum(-1, keepdim=True).clamp_min(1e-12))
+    qp = p[..., 3:] * torch.rsqrt((p[..., 3:] ** 2).sum(-1, keepdim=True).clamp_min(1e-12))
+    w1, v1, w2, v2 = qt[..., :1], qt[..., 1:], qp[..., :1], -qp[..., 1:]
+    w = w1 * w2 - (v1 * v2).sum(-1, keepdim=True)
+    v = w1 * v2 + w2 * v1 + torch.linalg.cross(v1, v2)
+    rot = (2.0 / scale_rad) * w * v
+    return torch.cat([dp.flatten(-2), rot.flatten(-2)], dim=-1)
+
+
 def run_mlp(seq: nn.Sequential, x: Tensor) -> Tensor:
     """``seq(x)`` without the per-module call machinery (hooks), which costs more than the
     arithmetic at batch size 1 on CPU."""
@@ -174,7 +206,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         act, ln = config.activation, config.layer_norm
         self.vr_encoder = mlp(VR_FEATURES, config.vr_dims, act, ln)
         self.proprio_encoder = mlp(config.history * FRAME_DIM, config.proprio_dims, act, ln)
-        self.task_encoder = mlp(TASK_DIM, config.task_dims, act, ln)
+        self.task_encoder = mlp(self.context_dim, config.task_dims, act, ln)
         fused = config.vr_dims[-1] + config.proprio_dims[-1] + config.task_dims[-1]
         self.trunk = mlp(fused, config.trunk_dims, act, ln)
         self.lstm = nn.LSTM(
@@ -196,6 +228,31 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             self.register_buffer("rel_a_scale", a_scale)
         self._carry: Carry | None = None
         self._int8: Int8Step | None = None  # built at the first int8 select_action
+
+    @property
+    def context_dim(self) -> int:
+        """Width of the context encoder's input: 6, or 18 with ``hand_input``."""
+        return TASK_DIM + (HAND_ERROR_FEATURES if self.config.hand_input else 0)
+
+    def context_input(self, task: Tensor, vr: Tensor, hand: Tensor | None) -> Tensor:
+        """The context encoder's input (…, :attr:`context_dim`) from ``observation.task``
+        (…, 6), ``observation.vr`` and ``observation.hand`` (…, 14; ignored and may be None
+        without ``hand_input``)."""
+        if not self.config.hand_input:
+            return task
+        if hand is None:
+            raise ValueError(
+                f"teleop_lstm with hand_input=True needs {OBS_HAND} (14) among its inputs: the "
+                "palm poses of the measured joints (the environment and convert-sessions provide "
+                "it)"
+            )
+        c = self.config
+        return torch.cat(
+            [task, hand_error(vr, hand, c.hand_error_scale_m, c.hand_error_scale_rad)], dim=-1
+        )
+
+    def _batch_context(self, batch: dict[str, Tensor]) -> Tensor:
+        return self.context_input(batch[OBS_TASK], batch[OBS_VR], batch.get(OBS_HAND))
 
     # ---------------------------------------------------------------- LeRobot API
     def get_optim_params(self):
@@ -272,7 +329,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
     def sequence_outputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """Means (B, T, 28) for every frame of the windows in ``batch`` (frame order kept) and
         the loss mask (B, T) bool: frames that are real and have a full context."""
-        vr, state, task = batch[OBS_VR], batch[OBS_STATE], batch[OBS_TASK]
+        vr, state, task = batch[OBS_VR], batch[OBS_STATE], self._batch_context(batch)
         actions = batch[ACTION]
         if state.ndim != 3 or actions.ndim != 3 or actions.shape[1] != state.shape[1] + 1:
             raise ValueError(
@@ -317,8 +374,9 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         prev_action: Tensor,
         carry: Carry | None = None,
     ) -> tuple[Tensor, Carry]:
-        """The network over a sequence: inputs (B, T, ·) normalised (``prev_action`` (B, T, 28)
-        is each frame's previous action), from ``carry`` (None: an episode start). Returns the
+        """The network over a sequence: inputs (B, T, ·) normalised (``task`` is the context,
+        :meth:`context_input`; ``prev_action`` (B, T, 28) is each frame's previous action), from
+        ``carry`` (None: an episode start). Returns the
         means (B, T, 28) and the carry after the last frame, whose ``last_action`` is the last
         mean. One LSTM call: the building block for BC and for PPO minibatches."""
         b, t = state.shape[:2]
@@ -358,7 +416,8 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         return mean if self.config.prev_action_input else torch.zeros_like(mean)
 
     def _encode(self, vr: Tensor, vr_prev: Tensor, hist: Tensor, task: Tensor) -> Tensor:
-        """Encoders and trunk: (…, 14), (…, 14), (…, H·56), (…, 6) → LSTM input (…, trunk)."""
+        """Encoders and trunk: (…, 14), (…, 14), (…, H·56), context (…, :attr:`context_dim`) →
+        LSTM input (…, trunk)."""
         x = torch.cat(
             [
                 run_mlp(self.vr_encoder, vr_encoding(vr, vr_prev, self._vr_lin, self._vr_quad)),
@@ -374,7 +433,14 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         :meth:`sequence_mean` with T = 1, with the LSTM cell written out (nn.LSTM's oneDNN path
         costs milliseconds per single step on CPU); with ``inference_dtype="int8"``, the
         quantised copy of :mod:`.int8_kernel`."""
-        vr, state, task = batch[OBS_VR], batch[OBS_STATE], batch[OBS_TASK]
+        return self.step_frame(batch[OBS_VR], batch[OBS_STATE], self._batch_context(batch), carry)
+
+    def step_frame(
+        self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
+    ) -> tuple[Tensor, Carry]:
+        """:meth:`_step` from tensors: ``vr`` (B, 14), normalised ``state`` (B, 28) and the
+        context ``task`` (B, :attr:`context_dim`, :meth:`context_input`) → (mean (B, 28), the
+        next carry). The per-frame entry point of PPO's rollout."""
         if state.ndim != 2:
             raise ValueError(
                 f"teleop_lstm.select_action needs (B, D) inputs, got observation.state "

@@ -30,10 +30,12 @@ import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
-from teleop_lstm_constants import ACTION, OBS_STATE, OBS_TASK, OBS_VR
+from teleop_lstm_constants import ACTION, OBS_HAND, OBS_STATE, POLICY_INPUTS
 
-WINDOW_OBS_KEYS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
-"""The observation keys the policy reads, windowed by :class:`TeleopWindowStep`."""
+WINDOW_OBS_KEYS: tuple[str, ...] = POLICY_INPUTS
+"""The observation keys the policy may read, windowed by :class:`TeleopWindowStep` (those of
+them the dataset has: ``observation.hand`` is absent from datasets converted before it)."""
+OPTIONAL_OBS_KEYS: frozenset[str] = frozenset({OBS_HAND})
 
 
 class WindowStore:
@@ -79,7 +81,9 @@ class WindowStore:
         files = sorted(Path(root, "data").glob("*/*.parquet"))
         if not files:
             raise FileNotFoundError(f"teleop_lstm fast windows: no parquet files under {root}/data")
-        keys = [*WINDOW_OBS_KEYS, ACTION]
+        names = set(pq.read_schema(files[0]).names)
+        obs_keys = [k for k in WINDOW_OBS_KEYS if k in names or k not in OPTIONAL_OBS_KEYS]
+        keys = [*obs_keys, ACTION]
         tables = [pq.read_table(f, columns=[*keys, "index", "episode_index"]) for f in files]
         cols = {k: np.concatenate([_column_2d(t, k) for t in tables]) for k in keys}
         index = np.concatenate([t.column("index").to_numpy() for t in tables])
@@ -188,7 +192,7 @@ class TeleopWindowStep(ProcessorStep):
         obs_d, act_d = window_deltas(self.train_window)
         device = state.device
         new_obs, new_comp = dict(obs), dict(comp)
-        for key in WINDOW_OBS_KEYS:
+        for key in (k for k in WINDOW_OBS_KEYS if k in store.columns):
             values, pad = store.gather(abs_index, key, obs_d)
             new_obs[key] = torch.from_numpy(values).to(device)
             new_comp[f"{key}_is_pad"] = torch.from_numpy(pad).to(device)
