@@ -31,6 +31,7 @@ import signal
 import time
 import traceback
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,7 @@ from recorders.ring import (
     ST_MESSAGES,
     ST_WRITER_ALIVE_NS,
     ST_WRITER_ERROR,
+    Item,
     ShmRing,
 )
 from recorders.storage import fsync_dir
@@ -289,8 +291,11 @@ class EpisodeFile:
             self.file.close()
 
 
-def writer_main(ring: ShmRing, results, options: WriterOptions, parent_pid: int) -> None:
-    """Entry point of the writer process (see the module doc)."""
+def writer_main(
+    ring: ShmRing, results: Connection, options: WriterOptions, parent_pid: int
+) -> None:
+    """Entry point of the writer process (see the module doc). ``results`` is the sending end
+    of the pipe on which each episode's result dict goes back to the session."""
     # Ctrl-C (and a group-wide SIGTERM) reach this process too: the session decides how to
     # stop and says so; were it gone, this process notices and exits by itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -299,84 +304,125 @@ def writer_main(ring: ShmRing, results, options: WriterOptions, parent_pid: int)
     if options.cpus and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, set(options.cpus))
     ring.attach()
-
-    def parent_alive() -> bool:
-        return os.getppid() == parent_pid
-
-    ep: EpisodeFile | None = None
-    failed: str | None = None
-    st = ring.stats
     try:
-        while True:
-            st[ST_WRITER_ALIVE_NS] = time.monotonic_ns()
-            item = ring.pop(None, parent_alive)
-            if item is None:
-                if not parent_alive():
-                    if ep is not None and failed is None:
-                        ep.abandon()
-                    return
-                if ep is not None and failed is None and ep.due():
-                    ep.health(ring)
-                    ep.flush()
-                    _publish(st, ep)
-                time.sleep(options.poll_s)
-                continue
-            kind = item.kind
-            if kind == KIND_STOP:
-                if ep is not None and failed is None:  # stopped mid-episode: leave it to recovery
-                    ep.abandon()
-                break
-            if failed is not None:
-                if kind == KIND_END:
-                    results.send({"ok": False, "error": failed})
-                    failed = None  # the next episode may try again
-                    ep = None
-                continue
-            try:
-                if kind == KIND_TICK:
-                    if ep is not None:
-                        ep.tick(item.payload, item.log_time)
-                elif kind == KIND_BEGIN:
-                    if ep is not None:  # a begin without an end: keep the old file for recovery
-                        ep.abandon()
-                    ep = EpisodeFile(pickle.loads(item.payload), options, item.log_time)
-                    st[ST_EPISODE_OPEN] = ep.episode + 1
-                elif kind == KIND_STATE:
-                    if ep is not None:
-                        ep.state(item.payload, item.log_time)
-                elif kind == KIND_EVENT:
-                    if ep is not None:
-                        ep.event(pickle.loads(item.payload), item.log_time)
-                elif kind == KIND_LOG:
-                    if ep is not None:
-                        ep.log(pickle.loads(item.payload), item.log_time)
-                elif kind == KIND_END:
-                    summary = pickle.loads(item.payload)
-                    if ep is None:
-                        results.send({"ok": False, "error": "episode end without a begin"})
-                    else:
-                        ep.health(ring)
-                        summary.setdefault("messages", ep.messages)
-                        results.send(ep.finish({k: str(v) for k, v in summary.items()}))
-                        ep = None
-                        st[ST_EPISODE_OPEN] = 0
-                if ep is not None and ep.due():
-                    ep.health(ring)
-                    ep.flush()
-                if ep is not None:
-                    _publish(st, ep)
-            except Exception as e:
-                failed = _describe(e, ep)
-                st[ST_WRITER_ERROR] = 1
-                results.send({"ok": False, "error": failed, "fatal": True})
-                if ep is not None:
-                    try:
-                        ep.abandon()
-                    except Exception:
-                        pass
-                    ep = None
+        _WriterLoop(ring, results, options, parent_pid).run()
     finally:
         ring.close()
+
+
+@dataclass
+class _WriterLoop:
+    """The writer's main loop: one open episode file at most; after a failure (``failed``, the
+    message sent to the session) items are skipped up to the episode's end."""
+
+    ring: ShmRing
+    results: Connection
+    options: WriterOptions
+    parent_pid: int
+    ep: EpisodeFile | None = None
+    failed: str | None = None
+
+    def parent_alive(self) -> bool:
+        return os.getppid() == self.parent_pid
+
+    @property
+    def writing(self) -> bool:
+        """An episode file is open and healthy."""
+        return self.ep is not None and self.failed is None
+
+    def run(self) -> None:
+        """Take items until a stop, or until the session process is gone."""
+        st = self.ring.stats
+        while True:
+            st[ST_WRITER_ALIVE_NS] = time.monotonic_ns()
+            item = self.ring.pop(None, self.parent_alive)
+            if item is None:
+                if not self.parent_alive():
+                    if self.writing:
+                        self.ep.abandon()
+                    return
+                self._idle()
+                continue
+            if item.kind == KIND_STOP:
+                if self.writing:  # stopped mid-episode: leave it to recovery
+                    self.ep.abandon()
+                return
+            if self.failed is not None:
+                self._skip(item)
+                continue
+            try:
+                self._write(item)
+            except Exception as e:
+                self._fail(e)
+
+    def _idle(self) -> None:
+        """Nothing queued: flush if one is due (with a health record), then wait a poll."""
+        if self.writing and self.ep.due():
+            self.ep.health(self.ring)
+            self.ep.flush()
+            _publish(self.ring.stats, self.ep)
+        time.sleep(self.options.poll_s)
+
+    def _skip(self, item: Item) -> None:
+        """After a failure: drop items; the episode's end reports the failure once more and
+        lets the next episode try again."""
+        if item.kind == KIND_END:
+            self.results.send({"ok": False, "error": self.failed})
+            self.failed = None
+            self.ep = None
+
+    def _write(self, item: Item) -> None:
+        """One ring item into the open file (a begin opens one, an end finishes it)."""
+        kind, payload, wall_ns = item.kind, item.payload, item.log_time
+        ep = self.ep
+        if kind == KIND_BEGIN:
+            self._begin(payload, wall_ns)
+        elif kind == KIND_END:
+            self._end(pickle.loads(payload))
+        elif ep is None:
+            pass  # an item outside an episode has nowhere to go
+        elif kind == KIND_TICK:
+            ep.tick(payload, wall_ns)
+        elif kind == KIND_STATE:
+            ep.state(payload, wall_ns)
+        elif kind == KIND_EVENT:
+            ep.event(pickle.loads(payload), wall_ns)
+        elif kind == KIND_LOG:
+            ep.log(pickle.loads(payload), wall_ns)
+        if self.ep is not None and self.ep.due():
+            self.ep.health(self.ring)
+            self.ep.flush()
+        if self.ep is not None:
+            _publish(self.ring.stats, self.ep)
+
+    def _begin(self, payload: bytes, wall_ns: int) -> None:
+        if self.ep is not None:  # a begin without an end: keep the old file for recovery
+            self.ep.abandon()
+        self.ep = EpisodeFile(pickle.loads(payload), self.options, wall_ns)
+        self.ring.stats[ST_EPISODE_OPEN] = self.ep.episode + 1
+
+    def _end(self, summary: dict) -> None:
+        """Finish the file with ``summary`` (metadata values as text) and send the result."""
+        if self.ep is None:
+            self.results.send({"ok": False, "error": "episode end without a begin"})
+            return
+        self.ep.health(self.ring)
+        summary.setdefault("messages", self.ep.messages)
+        self.results.send(self.ep.finish({k: str(v) for k, v in summary.items()}))
+        self.ep = None
+        self.ring.stats[ST_EPISODE_OPEN] = 0
+
+    def _fail(self, e: Exception) -> None:
+        """Report a write error (fatal for this episode) and keep what the file holds."""
+        self.failed = _describe(e, self.ep)
+        self.ring.stats[ST_WRITER_ERROR] = 1
+        self.results.send({"ok": False, "error": self.failed, "fatal": True})
+        if self.ep is not None:
+            try:
+                self.ep.abandon()
+            except Exception:
+                pass
+            self.ep = None
 
 
 MAX_FRAME_TIME_S = 9e9
