@@ -35,7 +35,16 @@ from conversions.kinematics import (
     world_poses_from_tf,
     xyzw,
 )
-from teleop_data.contract import TASKS
+from teleop_data.contract import (
+    ACTION,
+    OBS_ENV,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    PRIV_HAND_POSE,
+    PRIV_WRENCH,
+    TASKS,
+)
 from teleop_data.schemas import FRAME_TORSO
 
 SIDES = ("left", "right")
@@ -167,21 +176,65 @@ def view_from_mcap(path: Path) -> EpisodeView:
     )
 
 
+@dataclass(frozen=True)
+class _DatasetEpisode:
+    """One episode of a convert-sessions dataset: its columns as float arrays (n rows, in frame
+    order) and what its provenance record and ``observation.task`` say."""
+
+    columns: dict[str, np.ndarray]
+    task: str
+    seed: int | None  # from the provenance (None when absent)
+    source: str  # the recording it came from ("?" when unknown)
+    provenance: dict
+    frame: np.ndarray  # (n,) int64
+    time_s: np.ndarray  # (n,) s
+    grippers: np.ndarray  # (n, 2) gripper commands (left, right)
+    engaged: np.ndarray  # (n,) bool: the clutch flag (any arm engaged)
+
+
+_DATASET_COLUMNS = (OBS_VR, OBS_STATE, OBS_TASK, OBS_ENV, ACTION, PRIV_WRENCH, PRIV_HAND_POSE)
+
+
 def view_from_dataset(root: Path, episode: int, repo_id: str | None = None) -> EpisodeView:
     """An :class:`EpisodeView` of a dataset episode: body poses by forward kinematics."""
+    ep = _read_dataset_episode(root, episode, repo_id)
+    data = ep.columns
+    kin = SceneKinematics(ep.task, ep.seed)
+    bodies, palms = kin.poses(data[OBS_STATE], ep.grippers, data[OBS_ENV])
+    wrench = data[PRIV_WRENCH].reshape(-1, 2, 6)
+    action = data[ACTION]
+    return EpisodeView(
+        title=f"{root.name} episode {episode} ({ep.task}, seed {ep.seed}, {ep.source})",
+        task=ep.task,
+        frame=ep.frame,
+        time_s=ep.time_s,
+        bodies=bodies,
+        torso_pos=kin.torso_pos,
+        torso_quat=kin.torso_quat,
+        target=data[OBS_VR],
+        actual=data[PRIV_HAND_POSE],
+        q=data[OBS_STATE][:, :14],
+        qd=data[OBS_STATE][:, 14:],
+        torque=action[:, 14:],
+        torque_label="feed-forward torque (action)",
+        q_target=action[:, :14],
+        grippers=ep.grippers,
+        force=wrench[:, :, :3],
+        force_origin=palms,
+        # The dataset keeps one clutch flag (any arm engaged): both arms show it.
+        engaged=np.repeat(ep.engaged[:, None], 2, axis=1),
+        events=_dataset_events(ep),
+        model=kin.model,
+    )
+
+
+def _read_dataset_episode(root: Path, episode: int, repo_id: str | None) -> _DatasetEpisode:
+    """Episode ``episode`` of the dataset at ``root`` (ConversionError when the folder is not a
+    convert-sessions dataset, or has no such episode)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from conversions.dataset import load_provenance
     from conversions.lerobot_io import VIDEO_BACKEND
-    from teleop_data.contract import (
-        ACTION,
-        OBS_ENV,
-        OBS_STATE,
-        OBS_TASK,
-        OBS_VR,
-        PRIV_HAND_POSE,
-        PRIV_WRENCH,
-    )
 
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():
@@ -195,77 +248,54 @@ def view_from_dataset(root: Path, episode: int, repo_id: str | None = None) -> E
     ds = LeRobotDataset(
         repo_id or f"local/{root.name}", root=root, episodes=[episode], video_backend=VIDEO_BACKEND
     )
-    cols = [OBS_VR, OBS_STATE, OBS_TASK, OBS_ENV, ACTION, PRIV_WRENCH, PRIV_HAND_POSE]
-    missing = [c for c in cols if c not in ds.features]
+    missing = [c for c in _DATASET_COLUMNS if c not in ds.features]
     if missing:
         raise ConversionError(f"{root}: no {', '.join(missing)}: not a convert-sessions dataset")
     hf = ds.hf_dataset.with_format("numpy")
-    idx = np.asarray(hf["episode_index"])
-    rows = np.flatnonzero(idx == episode)
-    data = {c: np.asarray(hf[c], dtype=float)[rows] for c in [*cols, "frame_index", "timestamp"]}
-    prov = {r["episode_index"]: r for r in load_provenance(root)}.get(episode, {})
-    onehot = data[OBS_TASK][0, : len(TASKS)]
-    task = prov.get("task") or TASKS[int(np.argmax(onehot))]
-    seed = prov.get("seed")
-    kin = SceneKinematics(task, seed)
-    grippers = data[OBS_TASK][:, len(TASKS) : len(TASKS) + 2]
-    bodies, palms = kin.poses(data[OBS_STATE], grippers, data[OBS_ENV])
-    wrench = data[PRIV_WRENCH].reshape(-1, 2, 6)
+    rows = np.flatnonzero(np.asarray(hf["episode_index"]) == episode)
     if rows.size == 0:
         raise ConversionError(f"{root}: episode {episode} has no frames")
-    frame = data["frame_index"].astype(np.int64)
-    time_s = data["timestamp"]
-    events: list[tuple[float, int, str, str]] = []
-    src = prov.get("source_file", "?")
-    events.append((0.0, 0, "info", f"start: {task}, seed {seed}, from {src}"))
-    engaged = data[OBS_TASK][:, len(TASKS) + 2] > 0.5
-    for i in np.flatnonzero(np.diff(engaged.astype(int)) != 0) + 1:
-        events.append(
-            (
-                float(time_s[i]),
-                int(frame[i]),
-                "info",
-                "clutch engaged" if engaged[i] else "clutch released",
-            )
-        )
-    for k, side in enumerate(SIDES):
-        closed = grippers[:, k] > 0.5
-        for i in np.flatnonzero(np.diff(closed.astype(int)) != 0) + 1:
-            events.append(
-                (
-                    float(time_s[i]),
-                    int(frame[i]),
-                    "info",
-                    f"{side} gripper {'closes' if closed[i] else 'opens'}",
-                )
-            )
-    end = f"end: outcome {prov.get('outcome', '?')}, success {prov.get('success', '?')}"
-    events.append((float(time_s[-1]), int(frame[-1]), "info", end))
-    events.sort(key=lambda e: (e[0], e[1]))
-    action = data[ACTION]
-    return EpisodeView(
-        title=f"{root.name} episode {episode} ({task}, seed {seed}, {src})",
-        task=task,
-        frame=frame,
-        time_s=time_s,
-        bodies=bodies,
-        torso_pos=kin.torso_pos,
-        torso_quat=kin.torso_quat,
-        target=data[OBS_VR],
-        actual=data[PRIV_HAND_POSE],
-        q=data[OBS_STATE][:, :14],
-        qd=data[OBS_STATE][:, 14:],
-        torque=action[:, 14:],
-        torque_label="feed-forward torque (action)",
-        q_target=action[:, :14],
-        grippers=grippers,
-        force=wrench[:, :, :3],
-        force_origin=palms,
-        # The dataset keeps one clutch flag (any arm engaged): both arms show it.
-        engaged=np.repeat(engaged[:, None], 2, axis=1),
-        events=events,
-        model=kin.model,
+    names = [*_DATASET_COLUMNS, "frame_index", "timestamp"]
+    data = {c: np.asarray(hf[c], dtype=float)[rows] for c in names}
+    prov = {r["episode_index"]: r for r in load_provenance(root)}.get(episode, {})
+    n_tasks = len(TASKS)
+    task_obs = data[OBS_TASK]  # (n, tasks + 2 grippers + clutch)
+    return _DatasetEpisode(
+        columns=data,
+        task=prov.get("task") or TASKS[int(np.argmax(task_obs[0, :n_tasks]))],
+        seed=prov.get("seed"),
+        source=prov.get("source_file", "?"),
+        provenance=prov,
+        frame=data["frame_index"].astype(np.int64),
+        time_s=data["timestamp"],
+        grippers=task_obs[:, n_tasks : n_tasks + 2],
+        engaged=task_obs[:, n_tasks + 2] > 0.5,
     )
+
+
+def _dataset_events(ep: _DatasetEpisode) -> list[tuple[float, int, str, str]]:
+    """(time s, frame, level, text) of the start, the clutch and gripper changes and the end,
+    in time order (a dataset keeps no event stream: these are read off its columns)."""
+    events = [(0.0, 0, "info", f"start: {ep.task}, seed {ep.seed}, from {ep.source}")]
+    events += _flag_changes(ep, ep.engaged, "clutch engaged", "clutch released")
+    for k, side in enumerate(SIDES):
+        closed = ep.grippers[:, k] > 0.5
+        events += _flag_changes(ep, closed, f"{side} gripper closes", f"{side} gripper opens")
+    prov = ep.provenance
+    end = f"end: outcome {prov.get('outcome', '?')}, success {prov.get('success', '?')}"
+    events.append((float(ep.time_s[-1]), int(ep.frame[-1]), "info", end))
+    events.sort(key=lambda e: (e[0], e[1]))
+    return events
+
+
+def _flag_changes(
+    ep: _DatasetEpisode, flag: np.ndarray, on: str, off: str
+) -> list[tuple[float, int, str, str]]:
+    """An event at every frame where the (n,) bool ``flag`` changes: ``on`` or ``off``."""
+    return [
+        (float(ep.time_s[i]), int(ep.frame[i]), "info", on if flag[i] else off)
+        for i in np.flatnonzero(np.diff(flag.astype(int)) != 0) + 1
+    ]
 
 
 # ----------------------------------------------------------------------------- logging
@@ -380,34 +410,64 @@ def log_view(
     ``plots`` and ``events`` (other roots put several episodes into one recording)."""
     import rerun as rr
 
-    from teleop_data.robot import ARM_JOINTS
-
     rec.log(world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     description = "description" if world == "world" else f"{events}/description"
     rec.log(description, rr.TextDocument(view.title), static=True)
-    times = [
-        rr.TimeColumn("frame", sequence=view.frame),
-        rr.TimeColumn("time", duration=view.time_s),
-    ]
-    shapes = scene_shapes(view.model, meshes=meshes)
-    for s in shapes:
-        base = f"{world}/bodies/{s.body}" if s.body else f"{world}/scene"
-        _log_shape(rec, rr, f"{base}/{s.name}", s)
-    names = view.bodies.names
-    for b in sorted({s.body for s in shapes if s.body} & set(names)):
-        k = names.index(b)
-        rec.send_columns(
-            f"{world}/bodies/{b}",
-            indexes=times,
-            columns=rr.Transform3D.columns(
-                translation=view.bodies.pos[:, k], quaternion=xyzw(view.bodies.quat[:, k])
-            ),
-        )
+    out = _ViewLogger(rec, rr, view, world, plots, events)
+    out.scene(meshes)
     for k, side in enumerate(SIDES):
+        out.hands(k, side)
+        out.force(k, side)
+        out.joint_plots(k, side)
+    out.events()
+
+
+@dataclass
+class _ViewLogger:
+    """Logs the parts of one :class:`EpisodeView` into the stream ``rec`` (``rr``: the rerun
+    module), on the ``frame`` and ``time`` timelines, under the given entity roots."""
+
+    rec: object
+    rr: object
+    view: EpisodeView
+    world: str
+    plots: str
+    events_root: str
+    times: list = field(init=False)
+
+    def __post_init__(self) -> None:
+        rr, v = self.rr, self.view
+        self.times = [
+            rr.TimeColumn("frame", sequence=v.frame),
+            rr.TimeColumn("time", duration=v.time_s),
+        ]
+
+    def scene(self, meshes: bool) -> None:
+        """The static geoms (visual meshes or collision primitives) and each body's pose."""
+        rec, rr, view, world = self.rec, self.rr, self.view, self.world
+        shapes = scene_shapes(view.model, meshes=meshes)
+        for s in shapes:
+            base = f"{world}/bodies/{s.body}" if s.body else f"{world}/scene"
+            _log_shape(rec, rr, f"{base}/{s.name}", s)
+        names = view.bodies.names
+        for b in sorted({s.body for s in shapes if s.body} & set(names)):
+            k = names.index(b)
+            rec.send_columns(
+                f"{world}/bodies/{b}",
+                indexes=self.times,
+                columns=rr.Transform3D.columns(
+                    translation=view.bodies.pos[:, k], quaternion=xyzw(view.bodies.quat[:, k])
+                ),
+            )
+
+    def hands(self, k: int, side: str) -> None:
+        """Arm ``k``'s target and palm: a moving point with axes (hidden while not finite)
+        and the whole path as a static line."""
+        rec, rr, view = self.rec, self.rr, self.view
         sl = slice(7 * k, 7 * k + 7)
         for what, pose in (("target", view.target), ("actual", view.actual)):
             p, q = to_world(view.torso_pos, view.torso_quat, pose[:, sl][:, :3], pose[:, sl][:, 3:])
-            base = f"{world}/hands/{side}/{what}"
+            base = f"{self.world}/hands/{side}/{what}"
             rec.log(base, rr.TransformAxes3D(axis_length=0.05), static=True)
             rec.log(
                 base, rr.Points3D([[0, 0, 0]], colors=[COLORS[what]], radii=[0.008]), static=True
@@ -415,55 +475,69 @@ def log_view(
             ok = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
             rec.send_columns(
                 base,
-                indexes=times,
+                indexes=self.times,
                 columns=rr.Transform3D.columns(
                     translation=np.where(ok[:, None], p, 0.0),
                     quaternion=np.where(ok[:, None], xyzw(q), [0.0, 0.0, 0.0, 1.0]),
                 ),
             )
             rec.log(
-                f"{world}/hands/{side}/{what}_trace",
+                f"{self.world}/hands/{side}/{what}_trace",
                 rr.LineStrips3D([p[ok]], colors=[COLORS[what]], radii=[0.002]),
                 static=True,
             )
+
+    def force(self, k: int, side: str) -> None:
+        """The external force at arm ``k``'s palm as an arrow, FORCE_SCALE_M_PER_N m per N."""
+        rec, rr, view = self.rec, self.rr, self.view
+        path = f"{self.world}/forces/{side}"
         origin = view.force_origin[:, k]
         ok = np.isfinite(origin).all(axis=1)
-        rec.log(
-            f"{world}/forces/{side}", rr.Arrows3D.from_fields(colors=[COLORS["force"]]), static=True
-        )
+        rec.log(path, rr.Arrows3D.from_fields(colors=[COLORS["force"]]), static=True)
         rec.send_columns(
-            f"{world}/forces/{side}",
-            indexes=times,
+            path,
+            indexes=self.times,
             columns=rr.Arrows3D.columns(
                 origins=np.where(ok[:, None], origin, 0.0),
                 vectors=np.where(ok[:, None], view.force[:, k] * FORCE_SCALE_M_PER_N, 0.0),
             ).partition([1] * view.n),
         )
+
+    def joint_plots(self, k: int, side: str) -> None:
+        """Arm ``k``'s joint series (rad, rad/s, N·m), tracking error (cm), |F| (N), gripper."""
+        from teleop_data.robot import ARM_JOINTS
+
+        rec, rr, view, times = self.rec, self.rr, self.view, self.times
+        sl = slice(7 * k, 7 * k + 7)
         joints = [
             f"{side} " + j.removeprefix(f"{side}_").removesuffix("_joint") for j in ARM_JOINTS[sl]
         ]
-        _series(rec, rr, f"{plots}/position/{side}", view.q[:, sl], times, joints)
-        _series(rec, rr, f"{plots}/velocity/{side}", view.qd[:, sl], times, joints)
-        _series(rec, rr, f"{plots}/torque/{side}", view.torque[:, sl], times, joints)
-        _series(rec, rr, f"{plots}/target/{side}", view.q_target[:, sl], times, joints)
+        root = self.plots
+        _series(rec, rr, f"{root}/position/{side}", view.q[:, sl], times, joints)
+        _series(rec, rr, f"{root}/velocity/{side}", view.qd[:, sl], times, joints)
+        _series(rec, rr, f"{root}/torque/{side}", view.torque[:, sl], times, joints)
+        _series(rec, rr, f"{root}/target/{side}", view.q_target[:, sl], times, joints)
         c = SIDE_COLORS[side]
         err = tracking_cm(view, k)
-        _series(rec, rr, f"{plots}/tracking/{side}", err, times, [f"{side} target − palm"], c)
+        _series(rec, rr, f"{root}/tracking/{side}", err, times, [f"{side} target − palm"], c)
         f_abs = np.linalg.norm(view.force[:, k], axis=1)
-        _series(rec, rr, f"{plots}/force/{side}", f_abs, times, [f"{side} |F|"], c)
+        _series(rec, rr, f"{root}/force/{side}", f_abs, times, [f"{side} |F|"], c)
         _series(
-            rec, rr, f"{plots}/gripper/{side}", view.grippers[:, k], times, [f"{side} gripper"], c
+            rec, rr, f"{root}/gripper/{side}", view.grippers[:, k], times, [f"{side} gripper"], c
         )
-    if view.events:
-        rec.send_columns(
-            events,
+
+    def events(self) -> None:
+        """The episode's events and log lines as a TextLog, each at its own frame and time."""
+        rr, evs = self.rr, self.view.events
+        if not evs:
+            return
+        self.rec.send_columns(
+            self.events_root,
             indexes=[
-                rr.TimeColumn("frame", sequence=[e[1] for e in view.events]),
-                rr.TimeColumn("time", duration=[e[0] for e in view.events]),
+                rr.TimeColumn("frame", sequence=[e[1] for e in evs]),
+                rr.TimeColumn("time", duration=[e[0] for e in evs]),
             ],
-            columns=rr.TextLog.columns(
-                text=[e[3] for e in view.events], level=[e[2].upper() for e in view.events]
-            ),
+            columns=rr.TextLog.columns(text=[e[3] for e in evs], level=[e[2].upper() for e in evs]),
         )
 
 

@@ -11,8 +11,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 KNOWN_LONG = {  # still to split (issue #15 stays open on them)
-    ("conversions/rerun_view.py", "view_from_dataset"),
-    ("conversions/rerun_view.py", "log_view"),
     ("teleop_data/evaluation.py", "run_cell"),
     ("teleop_data/evaluation.py", "evaluate"),
 }
