@@ -241,48 +241,18 @@ def run_cell(
     Raises RobotModelError when the G1 model cannot be loaded, ValueError for a bad task or
     controller, NotImplementedError for a policy controller this build cannot load.
     """
-    # Heavy imports here, so that importing this module (e.g. for the CLI's argument checks)
-    # does not load MuJoCo and mink.
-    from teleop_data.controllers import make_controller
-    from teleop_data.forces import ForceConfig
-    from teleop_data.loop import TeleopLoop, TickRecord
-    from teleop_data.metrics import TraceRecorder, aggregate, episode_metrics
-    from teleop_data.operators import make_operator
-    from teleop_data.operators.overrides import operator_config
-    from teleop_data.robot import CONTROL_DT
-    from teleop_data.sim import TeleopSim
+    from teleop_data.metrics import aggregate  # lazy: see _cell_loop
 
     if episodes < 1:
         raise ValueError(f"run_cell: episodes must be ≥ 1, got {episodes}")
     t0 = time.perf_counter()
+    label, spec = split_label(controller)
+    seeds = [int(seed) + i for i in range(episodes)]
+    metrics: list[dict[str, float]] = []
     with quiet_safety_log(verbose):
-        sim = TeleopSim(task, force=ForceConfig(magnitude_n=float(force_n)))
-        label, spec = split_label(controller)
-        ctrl = make_controller(spec)
-        loop = TeleopLoop(sim, ctrl, make_operator(task, operator_config(operator)))
-        capacity = int(math.ceil(sim.task.max_duration_s / CONTROL_DT)) + 1
-        seeds = [int(seed) + i for i in range(episodes)]
-        per_episode: list[dict] = []
-        metrics: list[dict[str, float]] = []
+        loop = _cell_loop(spec, task, force_n, operator)
         for s in seeds:
-            rec = TraceRecorder(CONTROL_DT, capacity=capacity)
-
-            def on_tick(r: TickRecord, rec: TraceRecorder = rec) -> None:
-                rec.append(
-                    r.q,
-                    r.qd,
-                    r.tau,
-                    r.target_pos,
-                    r.target_quat,
-                    r.hand_pos,
-                    r.hand_quat,
-                    r.engaged,
-                )
-
-            status = loop.run_episode(s, on_tick=on_tick)
-            m = episode_metrics(rec.finish(status.success))
-            metrics.append(m)
-            per_episode.append({"seed": s, **m})
+            metrics.append(_episode_metrics(loop, s))
             if progress is not None:
                 progress(1)
     agg = aggregate(metrics)
@@ -294,10 +264,46 @@ def run_cell(
         "episodes": episodes,
         "seeds": seeds,
         **{k: agg[k] for k in CELL_METRICS},
-        "per_episode": per_episode,
+        "per_episode": [{"seed": s, **m} for s, m in zip(seeds, metrics, strict=True)],
         "wall_s": time.perf_counter() - t0,
     }
     return nan_to_none(cell)
+
+
+def _cell_loop(spec: str, task: str, force_n: float, operator: dict[str, Any] | None):
+    """The teleoperation loop of one cell: ``task`` under palm forces of ``force_n`` N, the
+    controller ``spec`` and the scripted operator (with ``operator`` overrides)."""
+    # Heavy imports here, so that importing this module (e.g. for the CLI's argument checks)
+    # does not load MuJoCo and mink.
+    from teleop_data.controllers import make_controller
+    from teleop_data.forces import ForceConfig
+    from teleop_data.loop import TeleopLoop
+    from teleop_data.operators import make_operator
+    from teleop_data.operators.overrides import operator_config
+    from teleop_data.sim import TeleopSim
+
+    sim = TeleopSim(task, force=ForceConfig(magnitude_n=float(force_n)))
+    ctrl = make_controller(spec)
+    return TeleopLoop(sim, ctrl, make_operator(task, operator_config(operator)))
+
+
+def _episode_metrics(loop, seed: int) -> dict[str, float]:
+    """Run one episode of ``loop`` with ``seed``; its metrics (:func:`episode_metrics`) from
+    the true sim state of every tick."""
+    from teleop_data.loop import TickRecord
+    from teleop_data.metrics import TraceRecorder, episode_metrics
+    from teleop_data.robot import CONTROL_DT
+
+    capacity = int(math.ceil(loop.sim.task.max_duration_s / CONTROL_DT)) + 1
+    rec = TraceRecorder(CONTROL_DT, capacity=capacity)
+
+    def on_tick(r: TickRecord) -> None:
+        rec.append(
+            r.q, r.qd, r.tau, r.target_pos, r.target_quat, r.hand_pos, r.hand_quat, r.engaged
+        )
+
+    status = loop.run_episode(seed, on_tick=on_tick)
+    return episode_metrics(rec.finish(status.success))
 
 
 def machine_info() -> dict:
@@ -349,24 +355,79 @@ def evaluate(
     soon as every cell of a controller is done, with that controller's part of the result (as
     :func:`split_by_controller` gives it), so a long run can save each controller on the way.
     """
-    from tqdm import tqdm
+    _check_before_running(config)
+    run = _GridRun(config, on_controller)
+    bar = _progress_bar(config, progress)
+    try:
+        if config.jobs == 1 or len(run.grid) == 1:
+            _run_serial(config, run.grid, run.store, bar, verbose)
+        else:
+            _run_parallel(config, run.grid, run.store, bar, verbose)
+    finally:
+        bar.close()
+    return run.result(run.cells)
 
+
+def _check_before_running(config: EvalConfig) -> None:
+    """Fail before any bar or worker: a missing robot model or an unloadable policy would
+    otherwise surface only from inside the first cell (or from every worker at once)."""
     from teleop_data.controllers import make_controller
-    from teleop_data.operators.overrides import operator_config
     from teleop_data.robot import menagerie_g1_xml
 
-    # Fail before any bar or worker: a missing robot model or an unloadable policy would
-    # otherwise surface only from inside the first cell (or from every worker at once).
     menagerie_g1_xml()
     for entry in config.controllers:
         _, spec = split_label(entry)
         if spec.startswith("policy:"):
             make_controller(spec)
-    created = datetime.now(UTC).isoformat(timespec="seconds")
-    t_start = time.perf_counter()
-    grid = config.cells()
+
+
+@dataclass
+class _GridRun:
+    """The cells of one :func:`evaluate` run as they finish (``cells[i]`` of ``grid[i]``, None
+    until done), and the result built from them."""
+
+    config: EvalConfig
+    on_controller: Callable[[str, dict], object] | None
+    created: str = field(init=False)  # ISO-8601 UTC
+    t_start: float = field(init=False)  # time.perf_counter(), s
+    grid: list[tuple[str, str, float]] = field(init=False)
+    cells: list[dict | None] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.created = datetime.now(UTC).isoformat(timespec="seconds")
+        self.t_start = time.perf_counter()
+        self.grid = self.config.cells()
+        self.cells = [None] * len(self.grid)
+
+    def result(self, done: list[dict]) -> dict:
+        """The run's result with the cells ``done`` (see :func:`evaluate`)."""
+        from teleop_data.operators.overrides import operator_config
+
+        return {
+            "config": nan_to_none(asdict(self.config)),
+            "operator": nan_to_none(asdict(operator_config(self.config.operator))),
+            "machine": machine_info(),
+            "created": self.created,
+            "wall_s": time.perf_counter() - self.t_start,
+            "cells": done,
+        }
+
+    def store(self, i: int, cell: dict) -> None:
+        """Keep cell ``i``; once its controller's cells are all done, hand them on."""
+        self.cells[i] = cell
+        entry = self.grid[i][0]
+        mine = [self.cells[k] for k, g in enumerate(self.grid) if g[0] == entry]
+        if self.on_controller is not None and all(x is not None for x in mine):
+            slug = label_slug(split_label(entry)[0])
+            self.on_controller(slug, split_by_controller(self.result(mine))[slug])
+
+
+def _progress_bar(config: EvalConfig, progress: bool):
+    """A tqdm bar over the grid's episodes on stderr (disabled unless ``progress``)."""
+    from tqdm import tqdm
+
     names = ", ".join(split_label(c)[0] for c in config.controllers)
-    bar = tqdm(
+    return tqdm(
         total=config.n_episodes_total,
         desc=f"evaluate {names}",
         unit="ep",
@@ -374,47 +435,23 @@ def evaluate(
         file=sys.stderr,
         dynamic_ncols=True,
     )
-    cells: list[dict | None] = [None] * len(grid)
-    c = config
 
-    def result(done: list[dict]) -> dict:
-        return {
-            "config": nan_to_none(asdict(config)),
-            "operator": nan_to_none(asdict(operator_config(config.operator))),
-            "machine": machine_info(),
-            "created": created,
-            "wall_s": time.perf_counter() - t_start,
-            "cells": done,
-        }
 
-    def store(i: int, cell: dict) -> None:
-        cells[i] = cell
-        entry = grid[i][0]
-        mine = [cells[k] for k, g in enumerate(grid) if g[0] == entry]
-        if on_controller is not None and all(x is not None for x in mine):
-            slug = label_slug(split_label(entry)[0])
-            on_controller(slug, split_by_controller(result(mine))[slug])
-
-    try:
-        if c.jobs == 1 or len(grid) == 1:
-            for i, (ctrl, task, force) in enumerate(grid):
-                bar.set_postfix_str(f"{split_label(ctrl)[0]} {task} {force:g} N")
-                cell = run_cell(
-                    ctrl,
-                    task,
-                    force,
-                    c.episodes,
-                    c.seed,
-                    bar.update,
-                    verbose=verbose,
-                    operator=c.operator,
-                )
-                store(i, cell)
-        else:
-            _run_parallel(c, grid, store, bar, verbose)
-    finally:
-        bar.close()
-    return result(cells)
+def _run_serial(
+    c: EvalConfig,
+    grid: list[tuple[str, str, float]],
+    store: Callable[[int, dict], None],
+    bar,
+    verbose: bool,
+) -> None:
+    """Run the cells of ``grid`` one after another in this process; ``store(i, cell)`` takes
+    each; the bar advances per episode."""
+    for i, (ctrl, task, force) in enumerate(grid):
+        bar.set_postfix_str(f"{split_label(ctrl)[0]} {task} {force:g} N")
+        cell = run_cell(
+            ctrl, task, force, c.episodes, c.seed, bar.update, verbose=verbose, operator=c.operator
+        )
+        store(i, cell)
 
 
 def _run_parallel(

@@ -1,7 +1,6 @@
 """No function over 80 lines in recorders/, conversions/, teleop_data/ without a stated reason
-(issue #15): a ratchet over ``scripts/long_functions.py``'s scan. The known long ones below
-belong to other work in progress; split them (and drop them here) or state the reason with a
-``# long: <reason>`` comment on their ``def`` line."""
+(issue #15), by ``scripts/long_functions.py``'s scan: split a long function into named steps,
+or state the reason with a ``# long: <reason>`` comment on its ``def`` line."""
 
 from __future__ import annotations
 
@@ -10,10 +9,6 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-KNOWN_LONG = {  # still to split (issue #15 stays open on them)
-    ("teleop_data/evaluation.py", "run_cell"),
-    ("teleop_data/evaluation.py", "evaluate"),
-}
 
 
 def _scan_module():
@@ -26,11 +21,12 @@ def _scan_module():
     return mod
 
 
-def test_no_new_function_over_80_lines_without_a_reason() -> None:
+def test_no_function_over_80_lines_without_a_reason() -> None:
     found = _scan_module().scan()
-    unexplained = {(f.path, f.name) for f in found if f.reason is None}
-    new = sorted(unexplained - KNOWN_LONG)
-    assert not new, f"split these into named steps, or state why with `# long: …`: {new}"
+    unexplained = sorted((f.path, f.name, f.lines) for f in found if f.reason is None)
+    assert not unexplained, (
+        f"split these into named steps, or state why with `# long: …`: {unexplained}"
+    )
 
 
 def test_the_scan_finds_a_long_function(tmp_path) -> None:
