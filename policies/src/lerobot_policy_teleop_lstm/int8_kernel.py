@@ -18,7 +18,8 @@ thirds of the int8-weight deviation).
 
 The library is compiled once per source/compiler/CPU with the host C compiler (``$CC``, else
 ``cc``) at ``-O3 -march=native`` into ``$TELEOP_LSTM_KERNEL_CACHE`` (default
-``~/.cache/lerobot_policy_teleop_lstm``).
+``~/.cache/lerobot_policy_teleop_lstm``). On loading it, the ctypes mirrors of its structs are
+checked against the layout the library reports (:func:`check_layout`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
-from ctypes import POINTER, c_float, c_int, c_int32, c_void_p
+from ctypes import POINTER, byref, c_char_p, c_float, c_int, c_int32, c_int64, c_void_p
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -128,11 +129,87 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
+MIRRORS: dict[str, type[ctypes.Structure]] = {"Linear": _Linear, "Mlp": _Mlp, "Model": _Model}
+"""The ctypes mirror of each struct of ``int8_step.c``, by the struct's C name; checked against
+the compiled library's own layout (:func:`check_layout`) whenever the library is loaded."""
+
+
+def c_layout(lib: ctypes.CDLL) -> dict[str, dict[str | None, tuple[int, int]]]:
+    """The structs' layout as the compiled library reports it (``teleop_int8_layout``):
+    ``{struct: {field: (offset, size)}}`` in bytes, fields in declaration order; the key None
+    holds ``(0, sizeof(struct))``."""
+    fn = lib.teleop_int8_layout
+    fn.restype = c_int
+    fn.argtypes = [c_int, *[POINTER(c_char_p)] * 2, *[POINTER(c_int64)] * 2]
+    out: dict[str, dict[str | None, tuple[int, int]]] = {}
+    typ, field, offset, size = c_char_p(), c_char_p(), c_int64(), c_int64()
+    i = 0
+    while fn(i, byref(typ), byref(field), byref(offset), byref(size)):
+        name = field.value.decode() if field.value is not None else None
+        out.setdefault(typ.value.decode(), {})[name] = (offset.value, size.value)
+        i += 1
+    return out
+
+
+def layout_mismatches(
+    lib: ctypes.CDLL, mirrors: dict[str, type[ctypes.Structure]] | None = None
+) -> list[str]:
+    """Where the ctypes ``mirrors`` (default :data:`MIRRORS`) disagree with the library's
+    structs, one line per struct or field (``Struct.field: …``, offsets and sizes in bytes);
+    empty when every mirror matches."""
+    layout = c_layout(lib)
+    problems = []
+    for name, mirror in (MIRRORS if mirrors is None else mirrors).items():
+        if name in layout:
+            problems += _struct_mismatches(name, layout[name], mirror)
+        else:
+            problems.append(f"{name}: no such struct in the library (it has {', '.join(layout)})")
+    return problems
+
+
+def _struct_mismatches(
+    name: str, c: dict[str | None, tuple[int, int]], mirror: type[ctypes.Structure]
+) -> list[str]:
+    """The mismatches of one mirror against its C struct's ``(offset, size)`` by field."""
+    who = mirror.__name__
+    mine = {
+        f[0]: (getattr(mirror, f[0]).offset, getattr(mirror, f[0]).size) for f in mirror._fields_
+    }
+    out = []
+    if ctypes.sizeof(mirror) != c[None][1]:
+        out.append(f"{name}: sizeof {c[None][1]} B in C, {ctypes.sizeof(mirror)} B in {who}")
+    for field, (off, size) in c.items():
+        if field is None:
+            continue
+        if field not in mine:
+            out.append(f"{name}.{field}: offset {off}, {size} B in C; missing from {who}")
+        elif mine[field] != (off, size):
+            m_off, m_size = mine[field]
+            out.append(f"{name}.{field}: offset {off}, {size} B in C; {m_off}, {m_size} B in {who}")
+    out += [f"{name}.{f}: in {who}, not in the C struct" for f in mine if f not in c]
+    return out
+
+
+def check_layout(
+    lib: ctypes.CDLL, mirrors: dict[str, type[ctypes.Structure]] | None = None
+) -> None:
+    """Raise RuntimeError naming each struct and field where a ctypes mirror (default
+    :data:`MIRRORS`) disagrees with the compiled struct: the C call would read garbage."""
+    problems = layout_mismatches(lib, mirrors)
+    if problems:
+        raise RuntimeError(
+            f"teleop_lstm inference_dtype='int8': the ctypes mirrors in {Path(__file__).name} "
+            f"disagree with the structs of {SOURCE.name} (make the mirror match the C struct): "
+            + "; ".join(problems)
+        )
+
+
 @functools.cache
 def load_library() -> ctypes.CDLL:
     """The compiled ``int8_step.c`` (built on first use, then cached on disk).
 
-    Raises RuntimeError saying how to fix a missing or failing C compiler."""
+    Raises RuntimeError saying how to fix a missing or failing C compiler, or naming the struct
+    and field where a ctypes mirror disagrees with the compiled struct (:func:`check_layout`)."""
     cc = os.environ.get("CC", "cc")
     cc_path = shutil.which(cc)
     if cc_path is None:
@@ -167,6 +244,7 @@ def load_library() -> ctypes.CDLL:
     lib = ctypes.CDLL(str(lib_path))
     lib.teleop_int8_step.restype = c_int
     lib.teleop_int8_step.argtypes = [c_void_p, c_int, *[c_void_p] * 3, c_int, *[c_void_p] * 9]
+    check_layout(lib)
     return lib
 
 

@@ -10,6 +10,7 @@
  * (which would set flush-to-zero for the whole process when the library loads). */
 
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <string.h>
 #if defined(__AVX2__)
@@ -235,4 +236,69 @@ int teleop_int8_step(const Model *m, int B, const float *vr, const float *state,
         linear(m, &m->out, y, mean + (long)b * A);
     }
     return 0;
+}
+
+/* The layout of the structs above as this compiler lays them out, for int8_kernel.py to check
+ * its ctypes mirrors against when it loads the library: a row per struct (field NULL, offset 0,
+ * size = sizeof) and a row per field (offsetof, sizeof), in declaration order. A field added to
+ * a struct is added here too (tests/policies/test_int8_layout.py checks that each one is). */
+#define LAYOUT_STRUCT(T) {#T, NULL, 0, sizeof(T)}
+#define LAYOUT_FIELD(T, f) {#T, #f, offsetof(T, f), sizeof(((T *)0)->f)}
+static const struct {
+    const char *type, *field;
+    size_t offset, size;
+} LAYOUT[] = {
+    LAYOUT_STRUCT(Linear),
+    LAYOUT_FIELD(Linear, w8),
+    LAYOUT_FIELD(Linear, wscale),
+    LAYOUT_FIELD(Linear, wt),
+    LAYOUT_FIELD(Linear, bias),
+    LAYOUT_FIELD(Linear, n),
+    LAYOUT_FIELD(Linear, k),
+    LAYOUT_FIELD(Linear, kp),
+    LAYOUT_FIELD(Linear, unused),
+    LAYOUT_STRUCT(Mlp),
+    LAYOUT_FIELD(Mlp, layers),
+    LAYOUT_FIELD(Mlp, ln_w),
+    LAYOUT_FIELD(Mlp, ln_b),
+    LAYOUT_FIELD(Mlp, ln_eps),
+    LAYOUT_FIELD(Mlp, n_layers),
+    LAYOUT_FIELD(Mlp, out),
+    LAYOUT_STRUCT(Model),
+    LAYOUT_FIELD(Model, vr),
+    LAYOUT_FIELD(Model, proprio),
+    LAYOUT_FIELD(Model, task),
+    LAYOUT_FIELD(Model, trunk),
+    LAYOUT_FIELD(Model, head),
+    LAYOUT_FIELD(Model, out),
+    LAYOUT_FIELD(Model, lstm_ih),
+    LAYOUT_FIELD(Model, lstm_hh),
+    LAYOUT_FIELD(Model, vr_lin),
+    LAYOUT_FIELD(Model, vr_quad),
+    LAYOUT_FIELD(Model, fa),
+    LAYOUT_FIELD(Model, fb),
+    LAYOUT_FIELD(Model, fcat),
+    LAYOUT_FIELD(Model, fgates),
+    LAYOUT_FIELD(Model, fin),
+    LAYOUT_FIELD(Model, q16),
+    LAYOUT_FIELD(Model, acc),
+    LAYOUT_FIELD(Model, n_lstm),
+    LAYOUT_FIELD(Model, hidden),
+    LAYOUT_FIELD(Model, history),
+    LAYOUT_FIELD(Model, act),
+    LAYOUT_FIELD(Model, action_dim),
+    LAYOUT_FIELD(Model, state_dim),
+    LAYOUT_FIELD(Model, task_dim),
+    LAYOUT_FIELD(Model, vr_dim),
+};
+
+/* Row i of LAYOUT into the out-parameters (bytes); 0 past the last row, else 1. */
+int teleop_int8_layout(int i, const char **type, const char **field, int64_t *offset,
+                       int64_t *size) {
+    if (i < 0 || (size_t)i >= sizeof LAYOUT / sizeof LAYOUT[0]) return 0;
+    *type = LAYOUT[i].type;
+    *field = LAYOUT[i].field;
+    *offset = (int64_t)LAYOUT[i].offset;
+    *size = (int64_t)LAYOUT[i].size;
+    return 1;
 }
