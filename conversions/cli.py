@@ -14,7 +14,8 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 CONVERT_DESCRIPTION = """\
 Convert recorded teleoperation sessions (episode_*.mcap files written by record-session) into a
 LeRobot v3 dataset with the project's observation/action contract: observation.vr (14),
-observation.state (28), observation.task (6), observation.environment_state (16), action (28:
+observation.state (28), observation.task (6), observation.hand (14: palm poses by forward
+kinematics of the joint positions), observation.environment_state (16), action (28:
 joint targets and feed-forward torques as the PD received them, after the safety layer), and the
 privileged extras privileged.wrench (12), privileged.hand_pose (14), privileged.dynamics (9).
 

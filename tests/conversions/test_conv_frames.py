@@ -64,6 +64,23 @@ def test_frames_at_50_fps_are_the_recorded_ticks(recording) -> None:
     assert np.array_equal(p.frames[PRIV_DYNAMICS], np.tile(dyn.astype(np.float32), (len(t), 1)))
 
 
+def test_observation_hand_is_the_palm_pose_of_the_observed_joints(recording) -> None:
+    """observation.hand of frame i: forward kinematics of its observation.state, which is the
+    true palm pose after tick i − 1 (privileged.hand_pose of the frame before), bit-exact in
+    float32; frame 0 (no tick before it) is the home pose's."""
+    from teleop_data.contract import OBS_HAND
+    from teleop_data.hand_kinematics import HandKinematics
+
+    (p,) = build_pieces(recording, ResampleConfig(fps=50)).pieces
+    hand = p.frames[OBS_HAND]
+    assert hand.dtype == np.float32 and hand.shape == (p.n_frames, 14)
+    fk = HandKinematics().observation(recording.ticks.state[:, :14]).astype(np.float32)
+    assert np.array_equal(hand, fk)
+    assert np.array_equal(hand[1:], p.frames[PRIV_HAND_POSE][:-1])
+    # the arm moved: the column is not a constant
+    assert np.ptp(hand[:, [0, 1, 2, 7, 8, 9]], axis=0).max() > 0.03
+
+
 @pytest.mark.parametrize("fps", [25, 10, 5])
 def test_lower_rates_take_every_kth_tick(recording, fps: int) -> None:
     (p,) = build_pieces(recording, ResampleConfig(fps=fps)).pieces

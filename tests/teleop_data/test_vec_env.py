@@ -14,6 +14,7 @@ from teleop_data.contract import (
     DYNAMICS_DIM,
     DYNAMICS_INDEX,
     FEATURE_DIMS,
+    OBS_HAND,
     OBS_STATE,
     PRIV_DYNAMICS,
     PRIV_HAND_POSE,
@@ -23,6 +24,7 @@ from teleop_data.contract import (
 from teleop_data.controllers import make_controller
 from teleop_data.env import ENV_ID, G1TeleopEnv
 from teleop_data.forces import ForceConfig
+from teleop_data.hand_kinematics import HandKinematics
 from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import GRIPPER_OPEN_M
 from teleop_data.safety import SafetyConfig
@@ -293,6 +295,11 @@ def test_randomised_values_lie_in_range_and_are_what_the_physics_uses():
         assert (np.abs(noise) <= amp + 1e-6).all()  # float32 rounding of the observation
         assert (np.abs(noise).max(axis=1) > 0.3 * amp[:, 0]).all()
         np.testing.assert_allclose(obs[OBS_STATE][:, 14:], info["qd"], rtol=1e-6, atol=1e-6)
+        # observation.hand follows the noisy encoders (FK of the observed q), not the truth.
+        fk = HandKinematics().observation(obs[OBS_STATE][:, :14].astype(float))
+        np.testing.assert_allclose(obs[OBS_HAND], fk, atol=1e-5)
+        off = np.abs(obs[OBS_HAND] - info[PRIV_HAND_POSE]).max(axis=1)
+        assert (off > 1e-4).all() and (off < 0.05).all()
 
 
 def test_default_randomization_is_nominal_and_bad_ranges_are_refused():
