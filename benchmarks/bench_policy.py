@@ -89,16 +89,20 @@ def _median_s(fn, calls: int, warmup: int) -> float:
 
 
 def _frames(n: int, seed: int = 0) -> list[dict]:
-    """``n`` batch-1 frames of policy inputs: unit quaternions, normalised-looking state."""
+    """``n`` batch-1 frames of policy inputs: unit quaternions, normalised-looking state, palms
+    a few cm from the targets."""
     g = torch.Generator().manual_seed(seed)
     out = []
     for _ in range(n):
         vr = torch.randn(1, 2, 7, generator=g)
         vr[..., :3] *= 0.1
         vr[..., 3:] /= vr[..., 3:].norm(dim=-1, keepdim=True)
+        hand = vr.clone()
+        hand[..., :3] += 0.03 * torch.randn(1, 2, 3, generator=g)
         out.append(
             {
                 "observation.vr": vr.reshape(1, 14),
+                "observation.hand": hand.reshape(1, 14),
                 "observation.state": torch.randn(1, 28, generator=g),
                 "observation.task": torch.rand(1, 6, generator=g),
             }
@@ -160,6 +164,9 @@ def bench_controller(ckpt: Path, calls: int, warmup: int, inference_dtype: str) 
         vr=pack_vr(np.array([[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))),
         state=pack_state(q0, np.zeros(14)),
         task=pack_task("door", np.zeros(2), np.array([True, True])),
+        hand=pack_vr(
+            np.array([[0.29, 0.2, 0.1], [0.3, -0.21, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))
+        ),
         environment_state=np.zeros(16),
     )
     active = np.array([True, True])
@@ -203,6 +210,9 @@ def bench_controller_obj(ctrl, calls: int, warmup: int) -> float:
         vr=pack_vr(np.array([[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))),
         state=pack_state(q0, np.zeros(14)),
         task=pack_task("door", np.zeros(2), np.array([True, True])),
+        hand=pack_vr(
+            np.array([[0.29, 0.2, 0.1], [0.3, -0.21, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))
+        ),
         environment_state=np.zeros(16),
     )
     active = np.array([True, True])

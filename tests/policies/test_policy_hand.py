@@ -7,8 +7,30 @@ import math
 
 import pytest
 import torch
-from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy, hand_error
+from lerobot_policy_teleop_lstm.modeling_teleop_lstm import (
+    TeleopLSTMPolicy,
+    hand_error,
+    hand_error_matrices,
+)
 from policy_helpers import make_config, random_frames
+
+LIN, REL = (m.double() for m in hand_error_matrices(0.02, 0.1))
+
+
+def _err(target: torch.Tensor, palm: torch.Tensor) -> torch.Tensor:
+    return hand_error(target, palm, LIN, REL, 0.1)
+
+
+def _reference(target: torch.Tensor, palm: torch.Tensor) -> torch.Tensor:
+    """hand_error written out quaternion by quaternion (the fixed-matrix form's reference)."""
+    t, p = target.unflatten(-1, (2, 7)), palm.unflatten(-1, (2, 7))
+    dp = (t[..., :3] - p[..., :3]) / 0.02
+    qt = t[..., 3:] / t[..., 3:].norm(dim=-1, keepdim=True)
+    qp = p[..., 3:] / p[..., 3:].norm(dim=-1, keepdim=True)
+    w1, v1, w2, v2 = qt[..., :1], qt[..., 1:], qp[..., :1], -qp[..., 1:]
+    w = w1 * w2 - (v1 * v2).sum(-1, keepdim=True)
+    v = w1 * v2 + w2 * v1 + torch.linalg.cross(v1, v2)
+    return torch.cat([dp.flatten(-2), (2.0 / 0.1 * w * v).flatten(-2)], dim=-1)
 
 
 def _pose(p, q) -> torch.Tensor:
@@ -29,7 +51,7 @@ def test_hand_error_against_hand_computed_numbers() -> None:
     q_t = [w1 * w2, w1 * x2, z1 * x2, z1 * w2]
     palm = _pose([[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]], [ident, rx])
     target = _pose([[0.31, 0.2, 0.12], [0.3, -0.2, 0.1]], [ident, q_t])
-    f = hand_error(target, palm, 0.02, 0.1)
+    f = _err(target, palm)
     want = torch.zeros(12, dtype=torch.float64)
     want[0], want[2] = 0.5, 1.0  # left position error / 2 cm
     want[11] = math.sin(th) / 0.1  # right rotation error about torso z
@@ -37,8 +59,15 @@ def test_hand_error_against_hand_computed_numbers() -> None:
     # blind to both quaternions' signs
     flip = torch.ones(14, dtype=torch.float64)
     flip[3:7] = flip[10:14] = -1.0
-    torch.testing.assert_close(hand_error(target * flip, palm, 0.02, 0.1), want, atol=1e-12, rtol=0)
-    torch.testing.assert_close(hand_error(target, palm * flip, 0.02, 0.1), want, atol=1e-12, rtol=0)
+    torch.testing.assert_close(_err(target * flip, palm), want, atol=1e-12, rtol=0)
+    torch.testing.assert_close(_err(target, palm * flip), want, atol=1e-12, rtol=0)
+
+
+def test_the_fixed_matrix_form_equals_the_quaternion_formula() -> None:
+    g = torch.Generator().manual_seed(3)
+    target = torch.randn(7, 5, 14, generator=g, dtype=torch.float64)
+    palm = torch.randn(7, 5, 14, generator=g, dtype=torch.float64)  # unnormalised on purpose
+    torch.testing.assert_close(_err(target, palm), _reference(target, palm), atol=1e-12, rtol=0)
 
 
 def test_the_context_reads_the_hand_only_with_hand_input() -> None:

@@ -157,23 +157,48 @@ def vr_encoding(vr: Tensor, vr_prev: Tensor, lin: Tensor, quad: Tensor) -> Tenso
     return torch.cat([x @ lin, r6, omega], dim=-1)
 
 
-def hand_error(vr: Tensor, hand: Tensor, scale_m: float, scale_rad: float) -> Tensor:
+def hand_error_matrices(scale_m: float, scale_rad: float) -> tuple[Tensor, Tensor]:
+    """Fixed matrices of :func:`hand_error` for the scales ``scale_m`` (m) and ``scale_rad``.
+
+    ``lin`` (28, 6): [vr, hand] → position errors target − palm (left, right) / ``scale_m``.
+    ``rel`` (16, 4) over outer products q_target,i · q_palm,j (index 4i + j, order w x y z): the
+    Hamilton product q_target ⊗ q_palm* (w, x, y, z); its vector part times 2·w/``scale_rad`` is
+    the rotation error.
+    """
+    lin = torch.zeros(28, 6)
+    for k in range(2):
+        for i in range(3):
+            lin[7 * k + i, 3 * k + i] = 1.0 / scale_m
+            lin[14 + 7 * k + i, 3 * k + i] = -1.0 / scale_m
+    rel = torch.zeros(4, 4, 4)
+    eye = torch.eye(4)
+    conj = torch.tensor([1.0, -1.0, -1.0, -1.0])
+    for i in range(4):
+        a = eye[i]
+        for j in range(4):
+            b = eye[j] * conj
+            rel[i, j, 0] = a[0] * b[0] - (a[1:] * b[1:]).sum()
+            rel[i, j, 1:] = a[0] * b[1:] + b[0] * a[1:] + torch.linalg.cross(a[1:], b[1:])
+    return lin, rel.reshape(16, 4)
+
+
+def hand_error(vr: Tensor, hand: Tensor, lin: Tensor, rel: Tensor, scale_rad: float) -> Tensor:
     """Tracking error of the VR targets (…, 14) against the measured palm poses (…, 14), both
     left then right position (m) + quaternion (wxyz), torso frame → (…, 12).
 
     Layout: position errors target − palm (6: left, right) / ``scale_m``, then rotation errors
     (6: per hand 2·w·v of q_target ⊗ q_palm*, i.e. sin θ times the axis of the rotation that
     takes the palm to the target, torso frame) / ``scale_rad``. Even in both quaternions' signs.
+    ``lin``, ``rel``: from :func:`hand_error_matrices` (the scales are folded into them; a
+    dozen tensor operations, which is what a batch-1 rollout pays for).
     """
-    t, p = vr.unflatten(-1, (2, 7)), hand.unflatten(-1, (2, 7))
-    dp = (t[..., :3] - p[..., :3]) / scale_m
-    qt = t[..., 3:] * torch.rsqrt((t[..., 3:] ** 2).sum(-1, keepdim=True).clamp_min(1e-12))
-    qp = p[..., 3:] * torch.rsqrt((p[..., 3:] ** 2).sum(-1, keepdim=True).clamp_min(1e-12))
-    w1, v1, w2, v2 = qt[..., :1], qt[..., 1:], qp[..., :1], -qp[..., 1:]
-    w = w1 * w2 - (v1 * v2).sum(-1, keepdim=True)
-    v = w1 * v2 + w2 * v1 + torch.linalg.cross(v1, v2)
-    rot = (2.0 / scale_rad) * w * v
-    return torch.cat([dp.flatten(-2), rot.flatten(-2)], dim=-1)
+    x = torch.cat([vr, hand], dim=-1)  # (…, 28)
+    q = x.unflatten(-1, (4, 7))[..., 3:]  # (…, 4, 4): targets left, right, palms left, right
+    q = q * torch.rsqrt((q * q).sum(-1, keepdim=True).clamp_min(1e-12))
+    outer = (q[..., :2, :, None] * q[..., 2:, None, :]).flatten(-2)  # (…, 2, 16)
+    f = outer @ rel  # (…, 2, 4): q_target ⊗ q_palm* per hand
+    rot = ((2.0 / scale_rad) * f[..., :1] * f[..., 1:]).flatten(-2)
+    return torch.cat([x @ lin, rot], dim=-1)
 
 
 def run_mlp(seq: nn.Sequential, x: Tensor) -> Tensor:
@@ -220,6 +245,9 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         lin, quad = vr_encoding_matrices(config.vr_delta_scale)
         self.register_buffer("_vr_lin", lin, persistent=False)
         self.register_buffer("_vr_quad", quad, persistent=False)
+        h_lin, h_rel = hand_error_matrices(config.hand_error_scale_m, config.hand_error_scale_rad)
+        self.register_buffer("_hand_lin", h_lin, persistent=False)
+        self.register_buffer("_hand_rel", h_rel, persistent=False)
         if config.action_mode == "relative":
             # Normalisation scales of the 14 joint positions and targets (saved: a checkpoint
             # reloads without the dataset), see :meth:`_to_absolute`.
@@ -246,10 +274,8 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
                 "palm poses of the measured joints (the environment and convert-sessions provide "
                 "it)"
             )
-        c = self.config
-        return torch.cat(
-            [task, hand_error(vr, hand, c.hand_error_scale_m, c.hand_error_scale_rad)], dim=-1
-        )
+        err = hand_error(vr, hand, self._hand_lin, self._hand_rel, self.config.hand_error_scale_rad)
+        return torch.cat([task, err], dim=-1)
 
     def _batch_context(self, batch: dict[str, Tensor]) -> Tensor:
         return self.context_input(batch[OBS_TASK], batch[OBS_VR], batch.get(OBS_HAND))
