@@ -90,3 +90,32 @@ def test_the_context_reads_the_hand_only_with_hand_input() -> None:
     with pytest.raises(ValueError, match="hand_input=True needs observation.hand"):
         with_hand.reset()
         with_hand.select_action(no_hand[0])
+
+
+def test_the_int8_path_computes_the_same_context_in_c() -> None:
+    """int8_kernel.hand_context (one C call on the int8 rollout path) against the torch
+    context_input, and select_action on the int8 path reading it."""
+    from lerobot_policy_teleop_lstm.int8_kernel import hand_context
+
+    policy = TeleopLSTMPolicy(make_config(inference_dtype="int8")).eval()
+    fs = random_frames(4, batch=3, seed=5)
+    for f in fs:
+        f["observation.hand"] = f["observation.hand"] * 1.3  # unnormalised quaternions too
+        task, vr, hand = f["observation.task"], f["observation.vr"], f["observation.hand"]
+        want = policy.context_input(task, vr, hand)
+        got = hand_context(
+            policy._int8_copy().lib,
+            task,
+            vr,
+            hand,
+            policy.config.hand_error_scale_m,
+            policy.config.hand_error_scale_rad,
+        )
+        assert got.shape == (3, 18)
+        torch.testing.assert_close(got, want, atol=2e-5, rtol=1e-5)
+    policy.reset()
+    a = torch.stack([policy.select_action(f) for f in fs], 1)
+    policy.reset()
+    moved = [{**f, "observation.hand": f["observation.hand"] + 0.02} for f in fs]
+    b = torch.stack([policy.select_action(f) for f in moved], 1)
+    assert (a - b).abs().max() > 1e-4  # the int8 path reads the hand

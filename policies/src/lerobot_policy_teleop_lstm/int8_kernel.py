@@ -244,6 +244,8 @@ def load_library() -> ctypes.CDLL:
     lib = ctypes.CDLL(str(lib_path))
     lib.teleop_int8_step.restype = c_int
     lib.teleop_int8_step.argtypes = [c_void_p, c_int, *[c_void_p] * 3, c_int, *[c_void_p] * 9]
+    lib.teleop_hand_context.restype = c_int
+    lib.teleop_hand_context.argtypes = [c_int, c_int, *[c_void_p] * 3, c_float, c_float, c_void_p]
     check_layout(lib)
     return lib
 
@@ -276,7 +278,8 @@ class Int8Step:
     """
 
     def __init__(self, policy: TeleopLSTMPolicy) -> None:
-        self._lib = load_library()
+        self.lib = load_library()
+        """The loaded kernel library (also :func:`hand_context`'s)."""
         self._keep: list[object] = []  # owners of every buffer the C struct points to
         self.weight_bytes = 0  # of the weight matrices the frame streams (int8 and fp32)
         # fp32 weights: each encoder's first layer (mixed units) and the action head (sensitive).
@@ -396,7 +399,7 @@ class Int8Step:
                 _f32(x).data_ptr()
                 for x in (carry.hist, carry.vr_prev, carry.h, carry.c, carry.last_action)
             ]
-        self._lib.teleop_int8_step(
+        self.lib.teleop_int8_step(
             self._model_ptr,
             b,
             vr.data_ptr(),
@@ -410,6 +413,28 @@ class Int8Step:
             c.data_ptr(),
         )
         return mean, (hist, h, c, mean)
+
+
+def hand_context(
+    lib: ctypes.CDLL, task: Tensor, vr: Tensor, hand: Tensor, scale_m: float, scale_rad: float
+) -> Tensor:
+    """The context input (B, 6 + 12) of ``TeleopLSTMPolicy.context_input`` in one C call, from
+    float32 CPU ``task`` (B, 6), ``vr`` and ``hand`` (B, 14): the same numbers as the torch
+    ``hand_error`` path up to float32 rounding (tested)."""
+    task, vr, hand = (_f32(x) for x in (task, vr, hand))
+    b, t = task.shape
+    out = torch.empty(b, t + 12)
+    lib.teleop_hand_context(
+        b,
+        t,
+        task.data_ptr(),
+        vr.data_ptr(),
+        hand.data_ptr(),
+        1.0 / scale_m,
+        1.0 / scale_rad,
+        out.data_ptr(),
+    )
+    return out
 
 
 def _f32(x: Tensor) -> Tensor:

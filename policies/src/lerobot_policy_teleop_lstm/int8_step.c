@@ -238,6 +238,36 @@ int teleop_int8_step(const Model *m, int B, const float *vr, const float *state,
     return 0;
 }
 
+/* The context input with the tracking error (modeling_teleop_lstm.hand_error, same layout), for
+ * B rows: out (B, T + 12) = [task (T) | target - palm positions (6) * inv_scale_m | per hand
+ * 2 w v of q_target (x) conj(q_palm) (6) * inv_scale_rad], quaternions normalised first; vr and
+ * hand (B, 14) float32. One call instead of a dozen tensor operations at batch 1. Returns 0. */
+int teleop_hand_context(int B, int T, const float *task, const float *vr, const float *hand,
+                        float inv_scale_m, float inv_scale_rad, float *out) {
+    for (int b = 0; b < B; b++) {
+        float *o = out + (long)b * (T + 12);
+        memcpy(o, task + (long)b * T, sizeof(float) * T);
+        for (int k = 0; k < 2; k++) {
+            const float *t = vr + (long)b * 14 + 7 * k, *p = hand + (long)b * 14 + 7 * k;
+            for (int i = 0; i < 3; i++) o[T + 3 * k + i] = (t[i] - p[i]) * inv_scale_m;
+            float nt = t[3] * t[3] + t[4] * t[4] + t[5] * t[5] + t[6] * t[6];
+            float np = p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6];
+            float s = 1.0f / sqrtf(fmaxf(nt, 1e-12f)) / sqrtf(fmaxf(np, 1e-12f));
+            float w1 = t[3], x1 = t[4], y1 = t[5], z1 = t[6];
+            float w2 = p[3], x2 = -p[4], y2 = -p[5], z2 = -p[6]; /* conj(q_palm) */
+            float w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2;
+            float x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2;
+            float y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2;
+            float z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2;
+            float g = 2.0f * inv_scale_rad * w * s * s;
+            o[T + 6 + 3 * k] = g * x;
+            o[T + 7 + 3 * k] = g * y;
+            o[T + 8 + 3 * k] = g * z;
+        }
+    }
+    return 0;
+}
+
 /* The layout of the structs above as this compiler lays them out, for int8_kernel.py to check
  * its ctypes mirrors against when it loads the library: a row per struct (field NULL, offset 0,
  * size = sizeof) and a row per field (offsetof, sizeof), in declaration order. A field added to

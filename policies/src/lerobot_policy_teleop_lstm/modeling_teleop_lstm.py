@@ -459,7 +459,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         :meth:`sequence_mean` with T = 1, with the LSTM cell written out (nn.LSTM's oneDNN path
         costs milliseconds per single step on CPU); with ``inference_dtype="int8"``, the
         quantised copy of :mod:`.int8_kernel`."""
-        return self.step_frame(batch[OBS_VR], batch[OBS_STATE], self._batch_context(batch), carry)
+        return self.step_frame(batch[OBS_VR], batch[OBS_STATE], self._frame_context(batch), carry)
 
     def step_frame(
         self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
@@ -507,11 +507,8 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         new = Carry(ext[:, 1:], vr, hn, cn, self._next_prev(mean))
         return mean, new
 
-    def _step_int8(
-        self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
-    ) -> tuple[Tensor, Carry]:
-        """:meth:`_step` on the int8 copy, (re)built from the fp32 parameters when missing or
-        stale."""
+    def _int8_copy(self) -> Int8Step:
+        """The int8 copy, (re)built from the fp32 parameters when missing or stale."""
         if self._int8 is None or self._int8.stale():
             from .int8_kernel import Int8Step
 
@@ -522,7 +519,28 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
                     "inference_dtype='float32'"
                 )
             self._int8 = Int8Step(self)
-        out, (hist, hn, cn, _) = self._int8(vr, state, task, carry)
+        return self._int8
+
+    def _frame_context(self, batch: dict[str, Tensor]) -> Tensor:
+        """One frame's context input: on the int8 path with ``hand_input`` in one C call
+        (:func:`.int8_kernel.hand_context`, equal to the torch ops up to float32 rounding),
+        otherwise :meth:`context_input`."""
+        hand = batch.get(OBS_HAND)
+        if self.config.inference_dtype != "int8" or not self.config.hand_input or hand is None:
+            return self._batch_context(batch)
+        from .int8_kernel import hand_context
+
+        c = self.config
+        lib = self._int8_copy().lib
+        return hand_context(
+            lib, batch[OBS_TASK], batch[OBS_VR], hand, c.hand_error_scale_m, c.hand_error_scale_rad
+        )
+
+    def _step_int8(
+        self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
+    ) -> tuple[Tensor, Carry]:
+        """:meth:`_step` on the int8 copy (see :meth:`_int8_copy`)."""
+        out, (hist, hn, cn, _) = self._int8_copy()(vr, state, task, carry)
         mean = self._to_absolute(out, state)
         return mean, Carry(hist, vr, hn, cn, self._next_prev(mean))
 
