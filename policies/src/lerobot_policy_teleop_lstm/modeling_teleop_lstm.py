@@ -322,9 +322,9 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         mode the joint half is measured in units of the relative output (``relative_action_scale``
         rad), as if the dataset's actions were normalised as offsets from the measured joints.
 
-        ``batch``: ``observation.{vr,state,task}`` (B, T, ·), ``action`` (B, T + 1, 28) and the
-        ``*_is_pad`` masks from LeRobot's delta indices. ``reduction="none"`` gives the loss per
-        sample (B,).
+        ``batch``: ``observation.{vr,state,task}`` and, with ``hand_input``, ``observation.hand``
+        (B, T, ·), ``action`` (B, T + 1, 28) and the ``*_is_pad`` masks from LeRobot's delta
+        indices. ``reduction="none"`` gives the loss per sample (B,).
         """
         mean, valid = self.sequence_outputs(batch)
         target = batch[ACTION][:, 1:]
