@@ -115,7 +115,9 @@ def test_validate_features_keeps_only_policy_inputs() -> None:
 def test_a_dataset_without_observation_hand_says_how_to_fix() -> None:
     c = make_config()
     del c.input_features["observation.hand"]
-    with pytest.raises(ValueError, match="re-run convert-sessions.*hand_input=false"):
+    with pytest.raises(
+        ValueError, match="config.json; a dataset converted before it needs convert-sessions again"
+    ):
         c.validate_features()
     make_config(hand_input=False).validate_features()  # no hand needed without it
 

@@ -288,16 +288,17 @@ class TeleopLSTMConfig(PreTrainedConfig):
         have = dict(self.input_features or {})
         wanted = self.policy_inputs
         missing = [k for k in wanted if k not in have]
-        if missing:
-            hint = (
-                f" ({OBS_HAND} is in datasets converted since it was added: re-run "
-                "convert-sessions, or train with --policy.hand_input=false)"
-                if OBS_HAND in missing
-                else ""
+        if missing == [OBS_HAND]:
+            raise ValueError(
+                f"teleop_lstm with hand_input=true reads {OBS_HAND}, absent here (have: "
+                f'{", ".join(have)}): a checkpoint saved before it needs "hand_input": false '
+                "in its config.json; a dataset converted before it needs convert-sessions again "
+                "(or --policy.hand_input=false)"
             )
+        if missing:
             raise ValueError(
                 f"teleop_lstm needs input features {', '.join(wanted)}; missing "
-                f"{', '.join(missing)} (have: {', '.join(have) or 'none'}){hint}"
+                f"{', '.join(missing)} (have: {', '.join(have) or 'none'})"
             )
         for k in wanted:
             ft = expected_in[k]
