@@ -253,9 +253,10 @@ def record_main(argv: list[str] | None = None) -> int:
         return _fail(prog, str(e), 2)
     except (RecorderError, RobotModelError, OSError) as e:
         return _fail(prog, str(e), 1)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         # e.g. stopped while waiting for the operator (no episode file open yet), or twice
-        code = 143 if session.stop_request == "SIGTERM" else 130
+        name = session.stop_request or getattr(e, "signal_name", None)
+        code = 143 if name == "SIGTERM" else 130
         return _fail(
             prog, "interrupted; an unfinished episode is recovered at the next start", code
         )

@@ -70,6 +70,15 @@ def percentiles(samples, qs=(50, 99)) -> dict[str, float] | None:
     return {"median": round(float(p50), 3), "p99": round(float(p99), 3), "n": int(a.size)}
 
 
+class StoppedWaiting(KeyboardInterrupt):
+    """SIGINT/SIGTERM while waiting for the operator's first A press; ``signal_name`` says
+    which, so the exit status is right even if the session had not noted it yet."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
 @dataclass
 class _Episode:
     index: int = 0
@@ -281,12 +290,13 @@ class WebXRInput:
         with self._lock:
             self._start.clear()
             self._start_armed = True
+        # Interruptible before the prompt: a stop sent as soon as it is read must end the wait.
+        restore = self._interruptible()
         self._message(
             f"webxr: episode {self.episode.index + 1}: press A on the right controller to start"
             + ("" if self.connected else " (waiting for the page: " + " or ".join(self.urls) + ")")
         )
         deadline = None if cfg.start_timeout_s is None else self._clock() + cfg.start_timeout_s
-        restore = self._interruptible()
         try:
             while not self._start.wait(0.05):
                 if deadline is not None and self._clock() > deadline:
@@ -313,7 +323,7 @@ class WebXRInput:
             prev = old.get(signum)
             if callable(prev):
                 prev(signum, frame)
-            raise KeyboardInterrupt
+            raise StoppedWaiting(signal.Signals(signum).name)
 
         for s in (signal.SIGINT, signal.SIGTERM):
             old[s] = signal.signal(s, handler)
