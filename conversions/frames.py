@@ -309,13 +309,13 @@ def _resample_piece(
         OBS_VR: _poses_at(ts, src[OBS_VR], g, QUAT_SLICES[OBS_VR]),
         OBS_STATE: lerp_at(ts, src[OBS_STATE], g),
         OBS_TASK: last_at_or_before(ts, src[OBS_TASK], g, max_gap),
-        OBS_HAND: np.empty(0),  # below: from OBS_STATE
         OBS_ENV: _poses_at(ts, src[OBS_ENV], g, QUAT_SLICES[OBS_ENV]),
         ACTION: last_at_or_before(ts, src[ACTION], g, max_gap),
         PRIV_WRENCH: lerp_at(ts, src[PRIV_WRENCH], g),
         PRIV_HAND_POSE: _poses_at(ts, src[PRIV_HAND_POSE], g, QUAT_SLICES[PRIV_HAND_POSE]),
         PRIV_DYNAMICS: np.broadcast_to(dynamics, (g.size, dynamics.size)),
     }
+    # observation.hand: forward kinematics of the frame's own (resampled) joint positions
     frames[OBS_HAND] = _hand_kinematics().observation(frames[OBS_STATE][:, : len(ARM_JOINTS)])
     for k, v in frames.items():
         v32 = np.ascontiguousarray(v, dtype=np.float32)

@@ -97,6 +97,21 @@ def mlp(in_dim: int, dims: list[int], activation: str, layer_norm: bool) -> nn.S
     return nn.Sequential(*layers)
 
 
+def _product_table(conj_left: bool) -> Tensor:
+    """(4, 4, 4) table T with Σ_ij x_i y_j T[i, j] = x* ⊗ y (``conj_left``) or x ⊗ y* (Hamilton,
+    w x y z): a quaternion product as a bilinear map of the outer product."""
+    table = torch.zeros(4, 4, 4)
+    eye = torch.eye(4)
+    conj = torch.tensor([1.0, -1.0, -1.0, -1.0])
+    for i in range(4):
+        a = eye[i] * conj if conj_left else eye[i]
+        for j in range(4):
+            b = eye[j] if conj_left else eye[j] * conj
+            table[i, j, 0] = a[0] * b[0] - (a[1:] * b[1:]).sum()
+            table[i, j, 1:] = a[0] * b[1:] + b[0] * a[1:] + torch.linalg.cross(a[1:], b[1:])
+    return table
+
+
 def vr_encoding_matrices(delta_scale: float) -> tuple[Tensor, Tensor]:
     """Fixed matrices of :func:`vr_encoding` for a frame-change scale ``delta_scale`` (1/s).
 
@@ -124,15 +139,7 @@ def vr_encoding_matrices(delta_scale: float) -> tuple[Tensor, Tensor]:
     for k, ts in enumerate(terms):
         for c, i, j in ts:
             r6[i, j, k] += c
-    rel = torch.zeros(4, 4, 4)
-    eye = torch.eye(4)
-    conj = torch.tensor([1.0, -1.0, -1.0, -1.0])
-    for i in range(4):
-        a = eye[i] * conj
-        for j in range(4):
-            b = eye[j]
-            rel[i, j, 0] = a[0] * b[0] - (a[1:] * b[1:]).sum()
-            rel[i, j, 1:] = a[0] * b[1:] + b[0] * a[1:] + torch.linalg.cross(a[1:], b[1:])
+    rel = _product_table(conj_left=True)
     rel[..., 1:] *= 2.0 * delta_scale
     return lin, torch.cat([r6, rel], dim=-1).reshape(16, 10)
 
@@ -170,16 +177,7 @@ def hand_error_matrices(scale_m: float, scale_rad: float) -> tuple[Tensor, Tenso
         for i in range(3):
             lin[7 * k + i, 3 * k + i] = 1.0 / scale_m
             lin[14 + 7 * k + i, 3 * k + i] = -1.0 / scale_m
-    rel = torch.zeros(4, 4, 4)
-    eye = torch.eye(4)
-    conj = torch.tensor([1.0, -1.0, -1.0, -1.0])
-    for i in range(4):
-        a = eye[i]
-        for j in range(4):
-            b = eye[j] * conj
-            rel[i, j, 0] = a[0] * b[0] - (a[1:] * b[1:]).sum()
-            rel[i, j, 1:] = a[0] * b[1:] + b[0] * a[1:] + torch.linalg.cross(a[1:], b[1:])
-    return lin, rel.reshape(16, 4)
+    return lin, _product_table(conj_left=False).reshape(16, 4)
 
 
 def hand_error(vr: Tensor, hand: Tensor, lin: Tensor, rel: Tensor, scale_rad: float) -> Tensor:
