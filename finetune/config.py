@@ -81,9 +81,19 @@ class EnvConfig:
     randomization: bool = True
     """Domain randomisation as the batched env's ``RandomizationConfig`` default-on ranges
     (the stand-in env has none and ignores it, saying so once)."""
+    force_full_n: float | None = 40.0
+    """N: the palm force at curriculum level α = 1. Each hold draws a random direction of
+    magnitude α × this (the evaluation's ``--force`` draw, so α = 0.75 is ``--force 30``);
+    None: the per-axis α mode, each axis uniform in ±α·F_max (F_max = 94/40/31 N)."""
+    physics_threads: int | None = None
+    """Threads of each task's ``mujoco.batch`` (None: the process's cores ÷ the workers)."""
 
     def __post_init__(self) -> None:
         _choice("EnvConfig", "kind", self.kind, ENV_KINDS)
+        if self.force_full_n is not None:
+            _finite("EnvConfig", "force_full_n", self.force_full_n, lo=0.0, open_lo=True)
+        if self.physics_threads is not None:
+            _positive_int("EnvConfig", "physics_threads", self.physics_threads)
         self.tasks = resolve_tasks(self.tasks)
         _positive_int("EnvConfig", "num_envs", self.num_envs)
         if not isinstance(self.randomization, bool):
@@ -227,9 +237,11 @@ class RewardConfig:
     """Per m of mean palm position error of the engaged hands."""
     tracking_orientation: float = 2.0
     """Per rad of mean palm orientation error of the engaged hands."""
-    joint_acceleration: float = 1e-3
-    """Per (rad/s²)² of mean squared true joint acceleration."""
-    joint_jerk: float = 1e-7
+    joint_acceleration: float = 1e-4
+    """Per (rad/s²)² of mean squared true joint acceleration (the BC policy's rollouts: ~2,800
+    without exploration noise, ~4,000 with the initial std, so ~0.3 of reward a tick, about
+    the tracking term's 20 × 1–2 cm; docs/design.md § Fine-tuning)."""
+    joint_jerk: float = 1e-8
     """Per (rad/s³)² of mean squared true joint jerk."""
     torque: float = 0.1
     """Per unit of mean squared motor torque ÷ torque limit."""

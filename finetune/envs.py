@@ -12,6 +12,7 @@ import warnings
 from typing import Any
 
 from finetune.config import ENV_KINDS
+from teleop_data.forces import ForceConfig
 
 
 def batched_env_class() -> type | None:
@@ -38,11 +39,18 @@ def resolve_env_kind(kind: str) -> str:
 
 
 def make_vec_env(
-    kind: str, num_envs: int, tasks: tuple[str, ...], randomization: bool, nthread: int = 1
+    kind: str,
+    num_envs: int,
+    tasks: tuple[str, ...],
+    randomization: bool,
+    nthread: int = 1,
+    force_full_n: float | None = None,
 ) -> Any:
     """A batched env of ``num_envs`` slots (slot k runs ``tasks[k % len(tasks)]``) with the
-    interface of the batched-env contract (reset/step/set_alpha, SAME_STEP autoreset)."""
+    interface of the batched-env contract (reset/step/set_alpha, SAME_STEP autoreset);
+    ``force_full_n``: the force (N) at α = 1 (None: the per-axis α mode of ``forces.py``)."""
     kind = resolve_env_kind(kind)
+    force = ForceConfig(alpha=0.0, alpha_full_n=force_full_n)
     if kind == "vector":
         cls = batched_env_class()
         rand = None
@@ -50,14 +58,20 @@ def make_vec_env(
             from teleop_data.randomization import RandomizationConfig
 
             rand = _randomization_on(RandomizationConfig)
-        return cls(num_envs=num_envs, tasks=list(tasks), randomization=rand, nthread=nthread)
+        return cls(
+            num_envs=num_envs,
+            tasks=list(tasks),
+            force=force,
+            randomization=rand,
+            nthread=nthread,
+        )
     from finetune.standin_env import StandInVecEnv
 
     if randomization:
         warnings.warn(
             "the stand-in env has no domain randomisation: running without it", stacklevel=2
         )
-    return StandInVecEnv(num_envs=num_envs, tasks=list(tasks))
+    return StandInVecEnv(num_envs=num_envs, tasks=list(tasks), force=force)
 
 
 def _randomization_on(cls: type) -> Any:

@@ -41,6 +41,7 @@ from finetune.envs import make_vec_env
 from finetune.rewards import TERMS, RewardState, compute_rewards
 from finetune.storage.rollout_storage import Trajectories
 from teleop_data.contract import OBS_HAND, OBS_STATE, OBS_TASK, OBS_VR, TASKS
+from teleop_data.vec_env import available_cores
 
 
 @dataclass
@@ -62,6 +63,10 @@ class WorkerSpec:
     std_q_rad: float
     std_tau_nm: float
     torch_threads: int = 1
+    force_full_n: float | None = None
+    """N at α = 1 (``EnvConfig.force_full_n``; None: the per-axis α mode)."""
+    physics_threads: int = 1
+    """Threads of each task's ``mujoco.batch``."""
     need_bc: bool = True
     """Run the frozen BC policy alongside (imitation reward, BC pull); off when both are 0."""
     verbose: bool = False
@@ -109,7 +114,12 @@ class RolloutWorker:
         slot_tasks = [spec.tasks[(spec.first_slot + k) % len(spec.tasks)] for k in range(n)]
         if env is None:
             env = make_vec_env(
-                spec.env_kind, n, tuple(slot_tasks), spec.randomization, nthread=spec.torch_threads
+                spec.env_kind,
+                n,
+                tuple(slot_tasks),
+                spec.randomization,
+                nthread=spec.physics_threads,
+                force_full_n=spec.force_full_n,
             )
         self.env = env
         self.levels = np.zeros(n)
@@ -504,6 +514,8 @@ def config_worker_specs(cfg: Any, policy_dir: str, workers: int, **extra: Any) -
         env_kind=cfg.env.kind,
         tasks=cfg.env.tasks,
         randomization=cfg.env.randomization,
+        force_full_n=cfg.env.force_full_n,
+        physics_threads=cfg.env.physics_threads or max(1, available_cores() // workers),
         reward_weights=vars(cfg.reward),
         curriculum=cfg.curriculum,
         steps_per_env=cfg.rollout.steps_per_env,

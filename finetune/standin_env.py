@@ -64,6 +64,7 @@ class StandInVecEnv:
                 "StandInVecEnv has no domain randomisation: pass randomization=None, or install "
                 "the batched env (teleop_data.vec_env) for randomised dynamics"
             )
+        self._alpha_full_n = force.alpha_full_n if isinstance(force, ForceConfig) else None
         names = list(TASKS) if tasks == "all" else [tasks] if isinstance(tasks, str) else tasks
         self.tasks = tuple(names)
         self.num_envs = num_envs
@@ -137,7 +138,9 @@ class StandInVecEnv:
     def _reset_slot(self, k: int, seed: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         env = self.envs[k]
         self._alpha[k] = self._next_alpha[k]
-        env.sim.force_config = ForceConfig(alpha=float(self._alpha[k]))
+        env.sim.force_config = ForceConfig(
+            alpha=float(self._alpha[k]), alpha_full_n=self._alpha_full_n
+        )
         self._seeds[k] = seed
         self._steps[k] = 0
         o, inf = env.reset(seed=seed)

@@ -9,7 +9,8 @@ Two ways to size a force:
 
 - ``magnitude_n`` (evaluation): each hold draws a uniformly random direction with that magnitude,
   clipped per axis to the arm's capacity ``F_max``;
-- ``alpha`` (curriculum): each axis is uniform in ±α·F_max,axis.
+- ``alpha`` (curriculum): each axis is uniform in ±α·F_max,axis; or, with ``alpha_full_n`` set,
+  the evaluation's draw at magnitude α·``alpha_full_n`` (so α = 1 is that force in N).
 
 ``F_max`` per axis comes from the torque limits through the palm Jacobian at the home pose: the
 largest force along that axis which no joint's limit forbids, ``min_j τ_lim,j / |(Jᵀe)_j|``.
@@ -29,6 +30,10 @@ class ForceConfig:
 
     magnitude_n: float = 0.0
     alpha: float | None = None
+    alpha_full_n: float | None = None
+    """α mode only: None → each axis uniform in ±α·F_max,axis (up to 94/40/31 N on the G1's
+    palms); a force in N → each hold a uniformly random direction of magnitude α·alpha_full_n,
+    clipped per axis to F_max (the ``magnitude_n`` draw, scaled by α)."""
     hold_s: tuple[float, float] = (3.0, 5.0)
     ramp_s: float = 0.5
     start_delay_s: float = 1.0
@@ -38,6 +43,9 @@ class ForceConfig:
             raise ValueError(f"ForceConfig.magnitude_n must be ≥ 0 N, got {self.magnitude_n}")
         if self.alpha is not None and not (0.0 <= self.alpha <= 1.0):
             raise ValueError(f"ForceConfig.alpha must be in [0, 1], got {self.alpha}")
+        full = self.alpha_full_n
+        if full is not None and not (np.isfinite(full) and full > 0):
+            raise ValueError(f"ForceConfig.alpha_full_n must be a force > 0 N or None, got {full}")
         lo, hi = self.hold_s
         if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
             raise ValueError(f"ForceConfig.hold_s must satisfy 0 < lo ≤ hi, got {self.hold_s}")
@@ -88,13 +96,14 @@ class ForceProfile:
 
     def _draw(self) -> np.ndarray:
         c = self.config
-        if c.alpha is not None:
+        if c.alpha is not None and c.alpha_full_n is None:
             return self.rng.uniform(-1.0, 1.0, 3) * c.alpha * self.f_max
-        if c.magnitude_n <= 0:
+        magnitude = c.magnitude_n if c.alpha is None else c.alpha * c.alpha_full_n
+        if magnitude <= 0:
             return np.zeros(3)
         d = self.rng.normal(size=3)
         d /= np.linalg.norm(d)
-        return np.clip(d * c.magnitude_n, -self.f_max, self.f_max)
+        return np.clip(d * magnitude, -self.f_max, self.f_max)
 
     def _new_segment(self, t0: float) -> None:
         self._prev = self._next
@@ -120,6 +129,7 @@ class ForceProfile:
         self.config = ForceConfig(
             magnitude_n=self.config.magnitude_n,
             alpha=float(np.clip(alpha, 0.0, 1.0)),
+            alpha_full_n=self.config.alpha_full_n,
             hold_s=self.config.hold_s,
             ramp_s=self.config.ramp_s,
             start_delay_s=self.config.start_delay_s,

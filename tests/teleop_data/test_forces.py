@@ -203,6 +203,20 @@ def test_alpha_mode_stays_within_alpha_f_max():
     assert norms.max() - norms.min() > 0.3 * np.linalg.norm(bound)
 
 
+def test_alpha_full_n_is_the_magnitude_draw_scaled_by_alpha():
+    """With alpha_full_n, α = 0.5 of 40 N draws exactly what magnitude_n = 20 N draws (same
+    generator), and set_alpha keeps the mode."""
+    f_max = np.array([90.0, 40.0, 30.0])
+    ts = np.arange(0.0, 60.0, 0.05)
+    scaled = sample(ForceConfig(alpha=0.5, alpha_full_n=40.0, start_delay_s=0.0), f_max, 3, ts)
+    plain = sample(ForceConfig(magnitude_n=20.0, start_delay_s=0.0), f_max, 3, ts)
+    np.testing.assert_array_equal(scaled, plain)
+    p = ForceProfile(ForceConfig(alpha=0.5, alpha_full_n=40.0), f_max, np.random.default_rng(1))
+    p.set_alpha(0.25)
+    assert p.config.alpha_full_n == 40.0
+    assert np.linalg.norm(p._draw()) == pytest.approx(10.0, abs=1e-9)
+
+
 def test_set_alpha_takes_effect_at_the_next_hold():
     f_max = np.array([90.0, 40.0, 30.0])
     cfg = ForceConfig(alpha=0.5, start_delay_s=0.0)
@@ -237,6 +251,8 @@ def test_seeded_profiles_are_reproducible():
         ({"ramp_s": float("nan")}, "ramp_s"),
         ({"hold_s": (3.0, float("inf"))}, "hold_s"),
         ({"start_delay_s": -1.0}, "start_delay_s"),
+        ({"alpha": 0.5, "alpha_full_n": 0.0}, "alpha_full_n"),
+        ({"alpha": 0.5, "alpha_full_n": float("inf")}, "alpha_full_n"),
     ],
 )
 def test_force_config_validation_names_the_field(kwargs, field):
