@@ -126,11 +126,14 @@ class RolloutConfig:
 class ActorConfig:
     """The actor (the BC policy itself) and its optimiser."""
 
-    std_q_rad: float = 0.02
+    std_q_rad: float = 0.005
     """Initial exploration std of the joint targets, rad (converted to normalised units through
-    the BC action scales)."""
-    std_tau_nm: float = 0.5
-    """Initial exploration std of the feed-forward torques, N·m."""
+    the BC action scales). Not the 0.02 rad one might expect: the relative-action BC policy does
+    not undo per-tick target noise, which accumulates; with 0.02 rad its tracking error grew to
+    9–20 cm within 400 ticks at 0 N, with 0.005 rad to ~6 cm (docs/design.md § Fine-tuning)."""
+    std_tau_nm: float = 0.25
+    """Initial exploration std of the feed-forward torques, N·m (0.5 N·m alone: ~5 cm after
+    800 ticks)."""
     lr: float = 2e-5
     """Initial actor learning rate (Adam); moved by the adaptive-KL schedule."""
     lr_min: float = 1e-6
