@@ -223,6 +223,27 @@ def test_alpha_scales_the_applied_force():
     np.testing.assert_array_equal(walls[0.5] * 2.0, walls[1.0])
 
 
+def test_alpha_with_alpha_full_n_is_a_force_in_newtons():
+    """ForceConfig(alpha_full_n=40): α = 0.5 is a 20 N palm force (the evaluation's draw: a
+    random direction, that magnitude), α = 0.25 exactly half of it on the same seeds."""
+    walls = {}
+    for alpha in (0.5, 0.25):
+        fc = ForceConfig(alpha_full_n=40.0)
+        venv = G1TeleopVecEnv(num_envs=2, tasks="pick_place", force=fc, nthread=1)
+        venv.set_alpha(np.full(2, alpha))
+        obs, info = venv.reset(seed=5)
+        a = np.concatenate([info["q"], np.zeros((2, 14))], axis=1)
+        w = []
+        for _ in range(90):  # forces start after 1 s (50 ticks), ramp 0.5 s
+            *_, info = venv.step(a)
+            w.append(info[PRIV_WRENCH].copy())
+        walls[alpha] = np.stack(w)
+    held = walls[0.5][-5:]  # inside the first hold
+    for palm in (slice(0, 3), slice(6, 9)):
+        np.testing.assert_allclose(np.linalg.norm(held[:, :, palm], axis=-1), 20.0, rtol=1e-12)
+    np.testing.assert_allclose(walls[0.25] * 2.0, walls[0.5], rtol=1e-12, atol=1e-12)
+
+
 def test_gripper_opening_matches_the_command():
     venv = G1TeleopVecEnv(num_envs=1, tasks="door", nthread=1)
     venv.reset(seed=1)
