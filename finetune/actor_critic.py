@@ -59,6 +59,18 @@ CRITIC_FEATURES: tuple[tuple[str, int], ...] = (
 )
 """The critic's inputs in order, with widths (100 in all)."""
 CRITIC_DIM = sum(w for _, w in CRITIC_FEATURES)
+ACTOR_VISIBLE: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
+"""The critic inputs the actor also sees; a critic without privileged inputs sees only these."""
+
+
+def critic_input_mask(privileged: bool) -> Tensor:
+    """(CRITIC_DIM,) 1 where the critic may read its input, 0 where it may not: all ones
+    with ``privileged``, else ones on :data:`ACTOR_VISIBLE` only."""
+    parts = [
+        torch.full((w,), 1.0 if privileged or key in ACTOR_VISIBLE else 0.0)
+        for key, w in CRITIC_FEATURES
+    ]
+    return torch.cat(parts)
 
 
 # ---------------------------------------------------------------------------- loading
@@ -313,9 +325,11 @@ class Critic(nn.Module):
     return normaliser (``ret_norm``: the value is prediction × std + mean, so the regression
     target has unit scale whatever the reward weights)."""
 
-    def __init__(self, hidden: tuple[int, ...] = (256, 256)) -> None:
+    def __init__(self, hidden: tuple[int, ...] = (256, 256), privileged: bool = True) -> None:
         super().__init__()
         self.norm = RunningNorm(CRITIC_DIM)
+        # Not saved: a function of the config, so older checkpoints load unchanged.
+        self.register_buffer("input_mask", critic_input_mask(privileged), persistent=False)
         self.ret_norm = RunningNorm(1, clip=float("inf"))
         layers: list[nn.Module] = []
         d = CRITIC_DIM
@@ -330,7 +344,7 @@ class Critic(nn.Module):
 
     def normalized(self, x: Tensor) -> Tensor:
         """The prediction in return-normaliser units (…,)."""
-        return self.net(self.norm(x)).squeeze(-1)
+        return self.net(self.norm(x) * self.input_mask.to(x.dtype)).squeeze(-1)
 
     def normalize_returns(self, r: Tensor) -> Tensor:
         return self.ret_norm(r[..., None]).squeeze(-1)

@@ -18,6 +18,7 @@ from teleop_data.contract import TASKS
 
 ENV_KINDS: tuple[str, ...] = ("auto", "vector", "standin")
 BACKENDS: tuple[str, ...] = ("process", "ray")
+ACTOR_INITS: tuple[str, ...] = ("bc", "scratch")
 
 
 def _positive_int(owner: str, name: str, v: Any, minimum: int = 1) -> None:
@@ -154,8 +155,14 @@ class ActorConfig:
     """The pull decays linearly to 0 by this fraction of the run's steps."""
     max_grad_norm: float = 1.0
     """Gradient-norm clip of the actor's update."""
+    init: str = "bc"
+    """``bc``: start from the BC weights. ``scratch`` (the ablation): the same architecture with
+    every layer re-initialised (seeded by ``rollout.seed``), keeping the BC normalisation and
+    action scales; there is then no BC policy to imitate, so ``reward.imitation`` and
+    ``bc_pull`` must be 0."""
 
     def __post_init__(self) -> None:
+        _choice("ActorConfig", "init", self.init, ACTOR_INITS)
         for n in ("std_q_rad", "std_tau_nm", "lr_min", "lr_max", "kl_target", "kl_stop"):
             _finite("ActorConfig", n, getattr(self, n), 0.0, open_lo=True)
         _finite("ActorConfig", "lr", self.lr, 0.0)
@@ -192,8 +199,16 @@ class CriticConfig:
     """…or for at most this many iterations (0: no warm-up)."""
     max_grad_norm: float = 1.0
     """Gradient-norm clip of the critic's update."""
+    privileged: bool = True
+    """The asymmetric critic: it reads the privileged values (wrench, true palm poses,
+    dynamics, α, environment state, time left) beside the actor's observation. False (the
+    ablation): the same network with those inputs zeroed, so it sees what the actor sees."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.privileged, bool):
+            raise ValueError(
+                f"CriticConfig.privileged must be true or false, got {self.privileged!r}"
+            )
         self.hidden = tuple(self.hidden)
         if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
             raise ValueError(
@@ -333,6 +348,12 @@ class FinetuneConfig:
             raise ValueError(
                 f"EnvConfig.num_envs ({self.env.num_envs}) must be a multiple of "
                 f"RolloutConfig.workers ({self.rollout.workers})"
+            )
+        if self.actor.init == "scratch" and (self.reward.imitation > 0 or self.actor.bc_pull > 0):
+            raise ValueError(
+                "ActorConfig.init 'scratch' has no BC policy to imitate: set "
+                f"reward.imitation (now {self.reward.imitation}) and actor.bc_pull (now "
+                f"{self.actor.bc_pull}) to 0"
             )
 
     @property

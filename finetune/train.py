@@ -38,11 +38,13 @@ class Learner:
         self.cfg = cfg
         policy, self.pre, self.post = load_pretrained(policy_dir)
         self.norm = Normaliser.from_processors(self.pre, self.post)
+        if init_std and cfg.actor.init == "scratch":  # a fresh run of the ablation
+            reinitialize(policy, cfg.rollout.seed)
         self.actor = Actor(policy, self.norm)
         if init_std:  # a resumed actor keeps its learned std
             self.actor.init_std(cfg.actor.std_q_rad, cfg.actor.std_tau_nm)
         policy.train()
-        self.critic = Critic(cfg.critic.hidden)
+        self.critic = Critic(cfg.critic.hidden, cfg.critic.privileged)
         self.ppo = PPO(self.actor, self.critic, cfg.ppo, cfg.actor, cfg.critic)
         self.curriculum = Curriculum(cfg.curriculum, cfg.env.num_envs)
         self.gen = torch.Generator().manual_seed(cfg.rollout.seed)
@@ -127,6 +129,18 @@ class Learner:
             "return_mean": float(ret.mean()),
             **vars(stats),
         }
+
+
+def reinitialize(policy: torch.nn.Module, seed: int) -> None:
+    """Re-initialise every layer of ``policy`` (each module's own ``reset_parameters``, from a
+    generator seeded by ``seed`` but not at ``seed`` itself, so a policy built under
+    ``torch.manual_seed(seed)`` is not reproduced; the global generator is left as it was);
+    buffers (normalisation, action scales) and the log-std (set by ``init_std``) are kept."""
+    with torch.random.fork_rng():
+        torch.manual_seed(1_000_003 * seed + 0x5C2A7)
+        for m in policy.modules():
+            if m is not policy and hasattr(m, "reset_parameters"):
+                m.reset_parameters()
 
 
 def iteration_record(traj: Trajectories, weights: dict[str, float]) -> dict[str, Any]:
