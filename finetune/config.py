@@ -139,18 +139,23 @@ class ActorConfig:
     """Initial actor learning rate (Adam); moved by the adaptive-KL schedule."""
     lr_min: float = 1e-6
     """Lower bound of the adaptive-KL learning rate."""
-    lr_max: float = 1e-4
+    lr_max: float = 3e-4
     """Upper bound of the adaptive-KL learning rate."""
-    kl_target: float = 0.01
-    """Target KL(old ‖ new) per step (nats): lr ÷ 1.5 above 2× target, × 1.5 below ½ target."""
-    kl_stop: float = 0.04
+    kl_target: float = 0.05
+    """Target KL(old ‖ new) per iteration (nats, summed over the engaged action dims): lr ÷ 1.5
+    above 2× target, × 1.5 below ½ target. Summed over up to 28 dims, 0.05 moves each mean by
+    ~0.06 σ an iteration (σ = 0.005 rad: 0.3 mrad); 0.01 allowed a third of that, too little
+    for the 0.1–0.3 rad a 30 N push needs within a run (docs/design.md § Fine-tuning)."""
+    kl_stop: float = 0.15
     """Hard stop: the actor takes no more minibatch steps this iteration once KL exceeds it."""
     clip: float = 0.2
     """PPO ratio clip ε."""
     entropy_coef: float = 0.0
     """Entropy bonus weight (masked dimensions only)."""
-    bc_pull: float = 0.5
-    """Initial weight of the KL(π ‖ π_BC) pull towards the frozen BC policy."""
+    bc_pull: float = 0.01
+    """Initial weight of the KL(π ‖ π_BC) pull towards the frozen BC policy. The KL is in units
+    of σ², so a weight w holds the mean within ~1/w σ of BC against unit-scale advantages: 0.5
+    held it within ~2 σ (0.01 rad), 0.01 within ~0.5 rad."""
     bc_pull_decay_frac: float = 0.5
     """The pull decays linearly to 0 by this fraction of the run's steps."""
     max_grad_norm: float = 1.0
