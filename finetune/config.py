@@ -295,9 +295,15 @@ class CurriculumConfig:
     error_down_m: float = 0.06
     """Mean engaged palm position error (m) over which the level goes down."""
     floor_full_frac: float = 2.0 / 3.0
-    """The level's floor grows linearly from 0 (end of the zero stage) to 1 at this fraction."""
+    """The level's floor grows linearly from 0 (end of the zero stage) to ``floor_max`` at this
+    fraction."""
+    floor_max: float = 1.0
+    """The floor's final level. Below 1, the last part of a run keeps some episodes under the
+    full force; 0 turns the floor off, e.g. for a fixed-α run (``alpha_start`` = α,
+    ``step_up`` = ``step_down`` = 0, ``zero_stage_frac`` = 0)."""
 
     def __post_init__(self) -> None:
+        _finite("CurriculumConfig", "floor_max", self.floor_max, 0.0, 1.0)
         _finite("CurriculumConfig", "zero_stage_frac", self.zero_stage_frac, 0.0, 1.0)
         for n in ("alpha_start", "step_up", "step_down"):
             _finite("CurriculumConfig", n, getattr(self, n), 0.0, 1.0)

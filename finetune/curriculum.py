@@ -8,7 +8,8 @@ Schedule over the run's progress p = steps done / steps planned:
   ``step_up`` when that episode's mean engaged tracking error was below ``error_up_m``, down by
   ``step_down`` when above ``error_down_m``, else stays;
 - always clipped to [floor(p), 1], the floor growing linearly from 0 at the end of the zero
-  stage to 1 at ``floor_full_frac`` (by then every episode runs at full force).
+  stage to ``floor_max`` (default 1) at ``floor_full_frac`` (with 1, every episode then runs at
+  full force).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from finetune.config import CurriculumConfig
 def floor(cfg: CurriculumConfig, progress: float) -> float:
     """The lowest level allowed at ``progress`` ∈ [0, 1] of the run."""
     span = cfg.floor_full_frac - cfg.zero_stage_frac
-    return float(np.clip((progress - cfg.zero_stage_frac) / span, 0.0, 1.0))
+    return cfg.floor_max * float(np.clip((progress - cfg.zero_stage_frac) / span, 0.0, 1.0))
 
 
 def in_zero_stage(cfg: CurriculumConfig, progress: float) -> bool:

@@ -60,3 +60,21 @@ def test_begin_iteration_raises_levels_to_the_floor_and_round_trips() -> None:
     np.testing.assert_array_equal(d.levels, c.levels)
     with pytest.raises(ValueError, match="2 slots, this run 3"):
         Curriculum(CFG, 3).load_state_dict(c.state_dict())
+
+
+def test_floor_max_caps_the_floor_and_zero_turns_it_off() -> None:
+    """floor_max = 0.4: the floor ends at 0.4 (not 1); floor_max = 0 with α_start = 0.3 and no
+    steps is a fixed-α run."""
+    c = CurriculumConfig(floor_max=0.4)
+    assert floor(c, 1.0) == pytest.approx(0.4, abs=1e-12)
+    mid = (c.zero_stage_frac + c.floor_full_frac) / 2
+    assert floor(c, mid) == pytest.approx(0.2, abs=1e-12)
+    fixed = CurriculumConfig(
+        zero_stage_frac=0.0, alpha_start=0.3, step_up=0.0, step_down=0.0, floor_max=0.0
+    )
+    cur = Curriculum(fixed, 2)
+    for p in (0.0, 0.5, 0.99):
+        assert cur.begin_iteration(p).tolist() == [0.3, 0.3]
+        assert update_level(fixed, 0.3, 0.2, p) == pytest.approx(0.3, abs=1e-12)
+    with pytest.raises(ValueError, match="CurriculumConfig.floor_max"):
+        CurriculumConfig(floor_max=1.5)
