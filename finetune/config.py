@@ -144,8 +144,8 @@ class ActorConfig:
     kl_target: float = 0.05
     """Target KL(old ‖ new) per iteration (nats, summed over the engaged action dims): lr ÷ 1.5
     above 2× target, × 1.5 below ½ target. Summed over up to 28 dims, 0.05 moves each mean by
-    ~0.06 σ an iteration (σ = 0.005 rad: 0.3 mrad); 0.01 allowed a third of that, too little
-    for the 0.1–0.3 rad a 30 N push needs within a run (docs/design.md § Fine-tuning)."""
+    ~0.06 σ an iteration (σ = 0.005 rad: 0.3 mrad); 0.01 allowed less than half of that
+    (docs/design.md § Fine-tuning)."""
     kl_stop: float = 0.15
     """Hard stop: the actor takes no more minibatch steps this iteration once KL exceeds it."""
     clip: float = 0.2
@@ -262,8 +262,8 @@ class RewardConfig:
     """Per rad of mean palm orientation error of the engaged hands."""
     joint_acceleration: float = 1e-4
     """Per (rad/s²)² of mean squared true joint acceleration (the BC policy's rollouts: ~2,800
-    without exploration noise, ~4,000 with the initial std, so ~0.3 of reward a tick, about
-    the tracking term's 20 × 1–2 cm; docs/design.md § Fine-tuning)."""
+    without exploration noise, ~3,100–4,000 with 0.01–0.02 rad of it, so ~0.3 of reward a tick,
+    about the tracking term's 20 × 1–2 cm; docs/design.md § Fine-tuning)."""
     joint_jerk: float = 1e-8
     """Per (rad/s³)² of mean squared true joint jerk."""
     torque: float = 0.1

@@ -18,7 +18,7 @@ largest force along that axis which no joint's limit forbids, ``min_j τ_lim,j /
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -126,14 +126,7 @@ class ForceProfile:
 
     def set_alpha(self, alpha: float) -> None:
         """Change the curriculum level; takes effect at the next hold."""
-        self.config = ForceConfig(
-            magnitude_n=self.config.magnitude_n,
-            alpha=float(np.clip(alpha, 0.0, 1.0)),
-            alpha_full_n=self.config.alpha_full_n,
-            hold_s=self.config.hold_s,
-            ramp_s=self.config.ramp_s,
-            start_delay_s=self.config.start_delay_s,
-        )
+        self.config = replace(self.config, alpha=float(np.clip(alpha, 0.0, 1.0)))
 
 
 def apply_palm_forces(

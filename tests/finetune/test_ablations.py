@@ -6,7 +6,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from finetune.actor_critic import CRITIC_DIM, CRITIC_FEATURES, Critic, critic_input_mask
+from finetune.actor_critic import (
+    ACTOR_VISIBLE,
+    CRITIC_DIM,
+    CRITIC_FEATURES,
+    Critic,
+    critic_input_mask,
+)
 from finetune.config import ActorConfig, CriticConfig, EnvConfig, FinetuneConfig, RewardConfig
 from finetune.train import Learner
 
@@ -23,9 +29,8 @@ def _slices(keys: set[str]) -> list[slice]:
 def test_mask_keeps_only_what_the_actor_sees() -> None:
     m = critic_input_mask(False)
     assert m.shape == (CRITIC_DIM,)
-    visible = sum(s.stop - s.start for s in _slices({"observation.vr", "observation.state"}))
-    visible += sum(s.stop - s.start for s in _slices({"observation.task"}))
-    assert float(m.sum()) == visible == 14 + 28 + 6
+    visible = sum(s.stop - s.start for s in _slices(set(ACTOR_VISIBLE)))
+    assert float(m.sum()) == visible == 14 + 28 + 6  # vr, state, task
     assert bool((critic_input_mask(True) == 1).all())
 
 
@@ -33,11 +38,7 @@ def test_critic_without_privileged_inputs_ignores_them() -> None:
     torch.manual_seed(0)
     x = torch.randn(5, CRITIC_DIM)
     y = x.clone()
-    hidden = {k for k, _ in CRITIC_FEATURES} - {
-        "observation.vr",
-        "observation.state",
-        "observation.task",
-    }
+    hidden = {k for k, _ in CRITIC_FEATURES} - set(ACTOR_VISIBLE)
     for s in _slices(hidden):
         y[:, s] = torch.randn(5, s.stop - s.start) * 10.0
     plain = Critic((16,), privileged=False)
@@ -66,7 +67,10 @@ def test_scratch_actor_is_reinitialised_and_keeps_the_bc_buffers(tiny_policy, tm
         for n, p in a.actor.policy.named_parameters()
         if n != "log_std" and not torch.equal(p, params[n])
     ]
-    assert len(changed) >= len(params) // 2  # every layer's weights are new
+    assert len(changed) >= len(params) // 2
+    # Every weight matrix is new (LayerNorm gains and biases of an untrained BC may coincide).
+    matrices = [n for n, p in params.items() if p.ndim >= 2]
+    assert matrices and set(matrices) <= set(changed)
     for n, p in a.actor.policy.named_parameters():  # seeded: two runs start alike
         assert torch.equal(p, dict(b.actor.policy.named_parameters())[n])
     for n, buf in a.actor.policy.named_buffers():  # normalisation, scales: BC's
