@@ -238,6 +238,24 @@ class Actor:
     def parameters(self):
         return self.policy.parameters()
 
+    def set_trainable(self, which: str) -> list[nn.Parameter]:
+        """Freeze every weight except those ``which`` names (``all``, ``head``, ``last_layer``:
+        the head's output ``nn.Linear``; the log-std is always trained) and return the trained
+        ones, in module order."""
+        p = self.policy
+        if which == "all":
+            keep = set(p.parameters())
+        elif which == "head":
+            keep = set(p.head.parameters())
+        elif which == "last_layer":
+            keep = set(p.head[-1].parameters())
+        else:
+            raise ValueError(f"trainable must be one of all, head, last_layer, got {which!r}")
+        keep.add(p.log_std)
+        for w in p.parameters():
+            w.requires_grad_(w in keep)
+        return [w for w in p.parameters() if w.requires_grad]
+
     def init_std(self, std_q_rad: float, std_tau_nm: float) -> None:
         """Set log_std so the std is ``std_q_rad`` (rad) on the joint targets and
         ``std_tau_nm`` (N·m) on the torques, through the action scales."""

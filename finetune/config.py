@@ -19,6 +19,7 @@ from teleop_data.contract import TASKS
 ENV_KINDS: tuple[str, ...] = ("auto", "vector", "standin")
 BACKENDS: tuple[str, ...] = ("process", "ray")
 ACTOR_INITS: tuple[str, ...] = ("bc", "scratch")
+ACTOR_TRAINABLE: tuple[str, ...] = ("all", "head", "last_layer")
 
 
 def _positive_int(owner: str, name: str, v: Any, minimum: int = 1) -> None:
@@ -165,9 +166,20 @@ class ActorConfig:
     every layer re-initialised (seeded by ``rollout.seed``), keeping the BC normalisation and
     action scales; there is then no BC policy to imitate, so ``reward.imitation`` and
     ``bc_pull`` must be 0."""
+    trainable: str = "all"
+    """Which of the actor's weights PPO updates (the log-std always): ``all``; ``head`` (the
+    MLP after the LSTM); ``last_layer`` (the head's output layer, 28 × (its width + 1)
+    weights). The rest stay at their BC values, and the update's backward pass stops at the
+    first trained layer (docs/design.md § Fine-tuning)."""
 
     def __post_init__(self) -> None:
         _choice("ActorConfig", "init", self.init, ACTOR_INITS)
+        _choice("ActorConfig", "trainable", self.trainable, ACTOR_TRAINABLE)
+        if self.init == "scratch" and self.trainable != "all":
+            raise ValueError(
+                f"ActorConfig.trainable must be 'all' with init='scratch' (re-initialised "
+                f"layers that are never trained are noise), got {self.trainable!r}"
+            )
         for n in ("std_q_rad", "std_tau_nm", "lr_min", "lr_max", "kl_target", "kl_stop"):
             _finite("ActorConfig", n, getattr(self, n), 0.0, open_lo=True)
         _finite("ActorConfig", "lr", self.lr, 0.0)

@@ -117,7 +117,8 @@ class PPO:
         self.actor, self.critic = actor, critic
         self.cfg, self.acfg, self.ccfg = ppo, actor_cfg, critic_cfg
         self.actor_lr = actor_cfg.lr
-        self.actor_opt = torch.optim.Adam(list(actor.parameters()), lr=max(actor_cfg.lr, 1e-12))
+        self.actor_params = actor.set_trainable(actor_cfg.trainable)
+        self.actor_opt = torch.optim.Adam(self.actor_params, lr=max(actor_cfg.lr, 1e-12))
         self.critic_opt = torch.optim.Adam(critic.net.parameters(), lr=critic_cfg.lr)
 
     def state_dict(self) -> dict:
@@ -201,7 +202,7 @@ class PPO:
         loss = policy_loss - self.acfg.entropy_coef * entropy + bc_pull * bc_kl
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(list(a.parameters()), self.acfg.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(self.actor_params, self.acfg.max_grad_norm)
         for g in self.actor_opt.param_groups:
             g["lr"] = self.actor_lr
         self.actor_opt.step()

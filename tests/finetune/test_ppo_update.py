@@ -4,6 +4,7 @@ likely, those with negative advantage less; the critic's loss falls; a hard KL s
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from helpers import FakeVecEnv
 
@@ -76,3 +77,28 @@ def test_hard_kl_stop(tiny_policy) -> None:
     ppo = PPO(w.actor, Critic((8,)), PPOConfig(epochs=4, minibatches=2), acfg, CriticConfig())
     st = ppo.update(b, True, 0.0, torch.Generator().manual_seed(0))
     assert st.kl_stopped and st.actor_steps < 8 and st.critic_steps == 8
+
+
+def test_trainable_subset_moves_only_its_weights(tiny_policy) -> None:
+    w, tr = rollout(tiny_policy)
+    adv = np.random.default_rng(2).choice([-1.0, 1.0], size=tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, adv, adv, np.zeros_like(adv))
+    before = {k: v.detach().clone() for k, v in w.actor.policy.named_parameters()}
+    acfg = ActorConfig(lr=1e-3, lr_min=1e-3, lr_max=1e-3, kl_stop=1e9, trainable="last_layer")
+    ppo = PPO(w.actor, Critic((8,)), PPOConfig(epochs=2, minibatches=1), acfg, CriticConfig())
+    n_last = len(list(w.actor.policy.head[-1].parameters()))
+    assert len(ppo.actor_params) == n_last + 1  # the output layer's weight and bias, log-std
+    st = ppo.update(b, True, 0.0, torch.Generator().manual_seed(0))
+    assert st.actor_steps == 2
+    last = {
+        f"head.{len(w.actor.policy.head) - 1}.{n}"
+        for n, _ in w.actor.policy.head[-1].named_parameters()
+    }
+    moved = {
+        k for k, v in w.actor.policy.named_parameters() if not torch.equal(v.detach(), before[k])
+    }
+    assert moved == last | {"log_std"}, sorted(moved)
+    with pytest.raises(ValueError, match="trainable must be one of all, head, last_layer"):
+        ActorConfig(trainable="lstm")
+    with pytest.raises(ValueError, match="trainable must be 'all' with init='scratch'"):
+        ActorConfig(init="scratch", trainable="head", bc_pull=0.0)
