@@ -94,8 +94,12 @@ def test_lerobot_train_writes_a_checkpoint_that_reloads_strictly(
 
 @pytest.mark.parametrize(
     "kw",
-    [{"action_mode": "absolute"}, {"action_mode": "relative", "relative_action_scale": 0.5}],
-    ids=["absolute", "relative"],
+    [
+        {"action_mode": "absolute"},
+        {"action_mode": "relative", "relative_action_scale": 0.5},
+        {"action_mode": "absolute", "core": "mlp"},
+    ],
+    ids=["absolute", "relative", "mlp_core"],
 )
 def test_bc_reduces_the_loss_on_synthetic_data(synthetic_root: Path, synthetic_meta, kw) -> None:
     """A few dozen Adam steps on a fixed handful of LeRobot windows: the masked L2 loss falls

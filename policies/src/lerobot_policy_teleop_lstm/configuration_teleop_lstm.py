@@ -35,6 +35,7 @@ from teleop_lstm_constants import (
 
 ACTIVATIONS: tuple[str, ...] = ("elu", "relu", "silu", "tanh", "gelu")
 INFERENCE_DTYPES: tuple[str, ...] = ("float32", "int8")
+CORES: tuple[str, ...] = ("lstm", "mlp")
 ACTION_MODES: tuple[str, ...] = ("absolute", "relative")
 NORMALISED_MODES: tuple[NormalizationMode, ...] = (
     NormalizationMode.MEAN_STD,
@@ -66,9 +67,11 @@ def _check_dims(name: str, dims: list[int]) -> None:
 @dataclass
 class TeleopLSTMConfig(PreTrainedConfig):
     """LSTM teleoperation policy: VR-target encoder, proprioception MLP over a short history,
-    task encoder, an MLP trunk, an LSTM, and a Gaussian head (mean + learned log-std).
+    task encoder, an MLP trunk, an LSTM (or, with ``core="mlp"``, a feed-forward layer), and a
+    Gaussian head (mean + learned log-std).
 
-    Sizes (the defaults give 2,494,072 parameters; 2,493,304 with ``hand_input=False``):
+    Sizes (the defaults give 2,494,072 parameters; 2,493,304 with ``hand_input=False``;
+    1,048,696 with ``core="mlp"``):
 
     - ``vr_dims``: encoder of the relative VR encoding (30 values: per hand position, 6-D rotation,
       velocity and angular velocity of the target, see the modeling module).
@@ -80,6 +83,15 @@ class TeleopLSTMConfig(PreTrainedConfig):
       see :func:`~.modeling_teleop_lstm.hand_error`).
     - ``trunk_dims``: the paper's hidden layers of 512 and 256 over the concatenated encodings.
     - ``lstm_hidden`` × ``lstm_layers``: the recurrent core; ``head_dims``: MLP to the 28 outputs.
+    - ``core``: ``"lstm"`` (default; the paper's policy) or ``"mlp"``, the paper's "MLP instead
+      of LSTM" ablation: each LSTM layer becomes Linear(·, ``lstm_hidden``) + ``activation``
+      (same width and depth, no LayerNorm, like the LSTM), so the policy remembers nothing
+      beyond its ``history`` window (and, with ``prev_action_input``, its previous action).
+      The carry keeps its LSTM fields h, c
+      ((``lstm_layers``, B, ``lstm_hidden``)), zeros passed through unchanged, so PPO
+      fine-tuning handles both cores alike. The LSTM's 4·H·(I + H) + 8·H parameters per layer
+      (input I, hidden H) become H·I + H (1,576,960 → 131,584 at the defaults). A config.json
+      without the field (saved before it) loads as ``"lstm"``.
 
     ``inference_dtype`` picks the arithmetic of ``select_action`` / ``predict_action_chunk``
     (training and the sequence forward are always fp32): ``"float32"`` (default; equal to the
@@ -87,6 +99,8 @@ class TeleopLSTMConfig(PreTrainedConfig):
     quantises the fp32 weights at the first call (checkpoints stay fp32) and runs each frame in
     one compiled C call (:mod:`.int8_kernel`; needs a C compiler on first use). Its actions
     deviate from fp32 by a few percent of the action std (tested); see docs/benchmarks.md.
+    The int8 kernel has an LSTM core only: with ``core="mlp"`` the first int8 ``select_action``
+    raises a ValueError that says to use ``inference_dtype="float32"`` (:attr:`int8_capable`).
 
     Normalisation (through the processors, from dataset statistics): ``observation.state`` and
     ``action`` with ``normalization_mapping`` (MEAN_STD or MIN_MAX), their scales floored at
@@ -108,6 +122,8 @@ class TeleopLSTMConfig(PreTrainedConfig):
     trunk_dims: list[int] = field(default_factory=lambda: [512, 256])
     lstm_hidden: int = 512
     lstm_layers: int = 1
+    # The core between trunk and head: "lstm" or "mlp" (the ablation; see the class docstring).
+    core: str = "lstm"
     head_dims: list[int] = field(default_factory=lambda: [256])
     activation: str = "elu"
     layer_norm: bool = True
@@ -185,6 +201,10 @@ class TeleopLSTMConfig(PreTrainedConfig):
             raise ValueError(
                 f"TeleopLSTMConfig.activation must be one of {', '.join(ACTIVATIONS)}, "
                 f"got {self.activation!r}"
+            )
+        if self.core not in CORES:
+            raise ValueError(
+                f"TeleopLSTMConfig.core must be one of {', '.join(CORES)}, got {self.core!r}"
             )
         if self.inference_dtype not in INFERENCE_DTYPES:
             raise ValueError(
@@ -275,6 +295,11 @@ class TeleopLSTMConfig(PreTrainedConfig):
             peak_lr=self.optimizer_lr,
             decay_lr=self.scheduler_decay_lr,
         )
+
+    @property
+    def int8_capable(self) -> bool:
+        """Whether ``inference_dtype="int8"`` can run: the int8 kernel has an LSTM core only."""
+        return self.core == "lstm"
 
     @property
     def policy_inputs(self) -> tuple[str, ...]:

@@ -1,4 +1,5 @@
-"""The ``teleop_lstm`` policy: a recurrent teleoperation policy for the G1 arms.
+"""The ``teleop_lstm`` policy: a recurrent teleoperation policy for the G1 arms (or, with
+``core="mlp"``, its feed-forward ablation).
 
 Per control frame (50 Hz) the network sees
 
@@ -21,6 +22,12 @@ Per control frame (50 Hz) the network sees
 Encoders → concatenation → MLP trunk (512, 256) → LSTM → head → the mean of a Gaussian over the
 normalised action (14 joint position targets, 14 feed-forward torques); a learned, state-independent
 log-std completes the Gaussian for PPO. BC trains the mean with an L2 loss masked by padding.
+
+``core="mlp"`` (the paper's "MLP instead of LSTM" ablation) replaces the LSTM by
+``lstm_layers`` × (Linear(·, ``lstm_hidden``) + activation): everything else is the same, and
+the policy's only memory is its proprioception history (with the previous action, if it is an
+input) and the previous VR targets. Its :class:`Carry` keeps the LSTM fields h, c as zeros of
+the same shape, handed through unchanged.
 
 Episode start (rollout after :meth:`TeleopLSTMPolicy.reset`, or training windows that reach back
 before an episode's first frame): the history repeats the first frame, the previous action is
@@ -71,8 +78,9 @@ class Carry(NamedTuple):
     """Recurrent state between frames (batch B).
 
     hist (B, history − 1, 56): the previous frames' proprioception inputs, oldest first;
-    vr_prev (B, 14): the previous frame's VR targets; h, c (layers, B, lstm_hidden): LSTM state;
-    last_action (B, 28): the previous action (normalised) that the next frame sees.
+    vr_prev (B, 14): the previous frame's VR targets; h, c (layers, B, lstm_hidden): LSTM state
+    (with ``core="mlp"``: zeros, handed through unchanged); last_action (B, 28): the previous
+    action (normalised) that the next frame sees.
     """
 
     hist: Tensor
@@ -232,9 +240,15 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         self.task_encoder = mlp(self.context_dim, config.task_dims, act, ln)
         fused = config.vr_dims[-1] + config.proprio_dims[-1] + config.task_dims[-1]
         self.trunk = mlp(fused, config.trunk_dims, act, ln)
-        self.lstm = nn.LSTM(
-            config.trunk_dims[-1], config.lstm_hidden, config.lstm_layers, batch_first=True
-        )
+        self.lstm: nn.LSTM | None = None  # core="lstm" (state-dict keys lstm.*)
+        self.mlp_core: nn.Sequential | None = None  # core="mlp" (keys mlp_core.*)
+        if config.core == "lstm":
+            self.lstm = nn.LSTM(
+                config.trunk_dims[-1], config.lstm_hidden, config.lstm_layers, batch_first=True
+            )
+        else:  # one Linear + activation of the LSTM's width per LSTM layer
+            widths = [config.lstm_hidden] * config.lstm_layers
+            self.mlp_core = mlp(config.trunk_dims[-1], widths, act, False)
         head: list[nn.Module] = [mlp(config.lstm_hidden, config.head_dims, act, False)]
         head_in = config.head_dims[-1] if config.head_dims else config.lstm_hidden
         head.append(nn.Linear(head_in, ACTION_DIM))
@@ -402,7 +416,8 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         :meth:`context_input`; ``prev_action`` (B, T, 28) is each frame's previous action), from
         ``carry`` (None: an episode start). Returns the
         means (B, T, 28) and the carry after the last frame, whose ``last_action`` is the last
-        mean. One LSTM call: the building block for BC and for PPO minibatches."""
+        mean. One LSTM call (``core="mlp"``: one MLP call; h, c handed through): the building
+        block for BC and for PPO minibatches."""
         b, t = state.shape[:2]
         h = self.config.history
         frame = torch.cat([state, prev_action], dim=-1)  # (B, T, 56)
@@ -416,12 +431,41 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         # (B, T, 56, H) windows, newest last → newest first, flattened to (B, T, H·56).
         hist = ext.unfold(1, h, 1).flip(-1).transpose(-1, -2).reshape(b, t, h * FRAME_DIM)
         vr_prev = torch.cat([vr_prev0, vr[:, :-1]], dim=1)
-        out, (hn, cn) = self.lstm(self._encode(vr, vr_prev, hist, task), hc)
+        out, (hn, cn) = self._core_sequence(self._encode(vr, vr_prev, hist, task), hc)
         mean = self._to_absolute(run_mlp(self.head, out), state)
         new = Carry(
             ext[:, ext.shape[1] - (h - 1) :], vr[:, -1], hn, cn, self._next_prev(mean[:, -1])
         )
         return mean, new
+
+    def _core_sequence(
+        self, x: Tensor, hc: tuple[Tensor, Tensor] | None
+    ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        """The core over a sequence: trunk outputs ``x`` (B, T, trunk) from the state ``hc``
+        (h, c (layers, B, lstm_hidden); None: zeros) → outputs (B, T, lstm_hidden) and the
+        state after the last frame (``core="mlp"``: ``hc`` itself, or zeros)."""
+        if self.lstm is not None:
+            return self.lstm(x, hc)
+        if hc is None:
+            c = self.config
+            z = x.new_zeros(c.lstm_layers, x.shape[0], c.lstm_hidden)
+            hc = (z, z.clone())
+        return run_mlp(self.mlp_core, x), hc
+
+    def _core_step(self, x: Tensor, hs: Tensor, cs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The core for one frame: trunk output ``x`` (B, trunk), state ``hs``, ``cs`` (layers,
+        B, lstm_hidden) → (output (B, lstm_hidden), h', c'); the LSTM cell written out
+        (:func:`_lstm_cell`), or with ``core="mlp"`` the MLP with ``hs``, ``cs`` unchanged."""
+        if self.lstm is None:
+            return run_mlp(self.mlp_core, x), hs, cs
+        h_out, c_out = [], []
+        for layer in range(self.config.lstm_layers):
+            x, c = _lstm_cell(x, hs[layer], cs[layer], self.lstm, layer)
+            h_out.append(x)
+            c_out.append(c)
+        if len(h_out) == 1:
+            return x, h_out[0][None], c_out[0][None]
+        return x, torch.stack(h_out), torch.stack(c_out)
 
     def _to_absolute(self, out: Tensor, state: Tensor) -> Tensor:
         """The head's output (…, 28) → the normalised absolute action. ``absolute`` mode: as
@@ -456,7 +500,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         """One frame of (B, D) inputs from ``carry``: the same computation as
         :meth:`sequence_mean` with T = 1, with the LSTM cell written out (nn.LSTM's oneDNN path
         costs milliseconds per single step on CPU); with ``inference_dtype="int8"``, the
-        quantised copy of :mod:`.int8_kernel`."""
+        quantised copy of :mod:`.int8_kernel` (LSTM core only: ``core="mlp"`` refuses it)."""
         return self.step_frame(batch[OBS_VR], batch[OBS_STATE], self._frame_context(batch), carry)
 
     def step_frame(
@@ -485,23 +529,15 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             ext = frame[:, None].expand(b, h, FRAME_DIM)
             vr_prev = vr
             n, hd = self.config.lstm_layers, self.config.lstm_hidden
-            hs = cs = state.new_zeros(n, b, hd)
+            hs = state.new_zeros(n, b, hd)
+            cs = torch.zeros_like(hs)
         else:
             frame = torch.cat([state, carry.last_action], dim=-1)
             ext = torch.cat([carry.hist, frame[:, None]], dim=1)  # (B, H, 56), oldest first
             vr_prev, hs, cs = carry.vr_prev, carry.h, carry.c
         hist = ext.flip(1).reshape(b, h * FRAME_DIM)
-        x = self._encode(vr, vr_prev, hist, task)
-        h_out, c_out = [], []
-        for layer in range(self.config.lstm_layers):
-            x, c = _lstm_cell(x, hs[layer], cs[layer], self.lstm, layer)
-            h_out.append(x)
-            c_out.append(c)
+        x, hn, cn = self._core_step(self._encode(vr, vr_prev, hist, task), hs, cs)
         mean = self._to_absolute(run_mlp(self.head, x), state)
-        if len(h_out) == 1:
-            hn, cn = h_out[0][None], c_out[0][None]
-        else:
-            hn, cn = torch.stack(h_out), torch.stack(c_out)
         new = Carry(ext[:, 1:], vr, hn, cn, self._next_prev(mean))
         return mean, new
 
@@ -510,6 +546,12 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         if self._int8 is None or self._int8.stale():
             from .int8_kernel import Int8Step
 
+            if not self.config.int8_capable:
+                raise ValueError(
+                    "teleop_lstm inference_dtype='int8' has no kernel for "
+                    f"core={self.config.core!r} (the int8 path is LSTM-only): use "
+                    "inference_dtype='float32'"
+                )
             if self.log_std.device.type != "cpu":
                 raise ValueError(
                     "teleop_lstm inference_dtype='int8' runs on CPU; the policy is on "
