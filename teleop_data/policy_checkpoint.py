@@ -263,7 +263,8 @@ def choose_inference_dtype(config: Any, requested: str | None, device: str) -> b
 
     ``requested`` (a ``policy:PATH@DTYPE`` suffix) wins; with none, a policy that has the option
     rolls out in int8 on :data:`INT8_CAPABLE_DEVICES` (the quantised fast path: training,
-    checkpoints and ``@float32`` stay fp32) and keeps its saved value elsewhere."""
+    checkpoints and ``@float32`` stay fp32) and keeps its saved value elsewhere, or where its
+    config says int8 cannot run (``int8_capable`` false: teleop_lstm's ``core="mlp"``)."""
     if not hasattr(config, "inference_dtype"):
         if requested is not None:
             raise PolicyLoadError(
@@ -271,7 +272,11 @@ def choose_inference_dtype(config: Any, requested: str | None, device: str) -> b
                 "suffix"
             )
         return False
-    auto = requested is None and device in INT8_CAPABLE_DEVICES
+    auto = (
+        requested is None
+        and device in INT8_CAPABLE_DEVICES
+        and getattr(config, "int8_capable", True)
+    )
     dtype = "int8" if auto else requested
     if dtype is not None:
         config.inference_dtype = dtype

@@ -77,6 +77,33 @@ def test_without_a_c_compiler_the_default_falls_back_to_float32_said_once(
         int8_kernel.load_library.cache_clear()
 
 
+def test_an_mlp_core_checkpoint_rolls_out_in_float32_and_refuses_int8(
+    tmp_path: Path, synthetic_meta, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``core="mlp"`` has no int8 kernel: no suffix on CPU keeps float32 without a fallback
+    warning; ``@int8`` is refused in one line that says to use float32."""
+    import torch
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
+    from policy_helpers import make_config
+
+    import teleop_data.policy_checkpoint as ck
+
+    torch.manual_seed(0)
+    cfg = make_config(core="mlp")
+    pre, post = make_pre_post_processors(cfg, dataset_stats=synthetic_meta.stats)
+    for part in (TeleopLSTMPolicy(cfg), pre, post):
+        part.save_pretrained(tmp_path)
+    with caplog.at_level(logging.WARNING, logger=ck.__name__):
+        ctrl = PolicyController(tmp_path)
+    assert ctrl.config.core == "mlp" and ctrl.config.inference_dtype == "float32"
+    assert not [r for r in caplog.records if r.name == ck.__name__]
+    with pytest.raises(
+        PolicyLoadError, match=r"first action failed.*use inference_dtype='float32'"
+    ):
+        PolicyController(tmp_path, inference_dtype="int8")
+
+
 def test_an_unknown_suffix_names_the_valid_ones(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"unknown suffix @fp16; valid suffixes: @float32, @int8"):
         split_policy_spec(f"policy:{tmp_path}@fp16")
