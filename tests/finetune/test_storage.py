@@ -1,12 +1,15 @@
 """Recurrent storage: split at episode ends and every L ticks, pad, unpad; the carries stored
-at segment starts reproduce the rollout's means in one sequence_mean call."""
+at segment starts reproduce the rollout's means in one sequence_mean call (also for the
+``core="mlp"`` ablation, whose carries hold zeros in the LSTM fields)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv
+from helpers import FakeVecEnv, make_tiny_policy_folder
 
 from finetune.config import CurriculumConfig, RewardConfig
 from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
@@ -102,3 +105,33 @@ def test_joined_workers_keep_their_carries(tiny_policy) -> None:
     with torch.no_grad():
         mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
     torch.testing.assert_close(mean[b.valid], b.old_mean[b.valid], atol=1e-5, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_mlp_policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny policy with ``core="mlp"`` (the "MLP instead of LSTM" ablation)."""
+    return make_tiny_policy_folder(
+        tmp_path_factory.mktemp("bc_mlp") / "pretrained_model", core="mlp"
+    )
+
+
+def test_an_mlp_core_actor_reproduces_the_rollout_means(tiny_mlp_policy) -> None:
+    """The MLP core through the unchanged fine-tuning code: its carries keep the LSTM fields
+    as zeros of the same shape, and the stored carries reproduce the rollout's means."""
+    n, seq = 3, 5
+    w = RolloutWorker(spec(tiny_mlp_policy, n, seq), env=FakeVecEnv(n))
+    assert w.actor.policy.config.core == "mlp" and w.actor.policy.lstm is None
+    w.collect(RolloutRequest(None, np.zeros(n), 0.5, noise_seed=2, reset_seed=4))
+    tr = w.collect(RolloutRequest(None, np.zeros(n), 0.5, noise_seed=3))  # continues
+    assert tr.episode_start.sum() > n and not tr.episode_start[0].all()
+    hidden = w.actor.policy.config.lstm_hidden
+    assert tr.carries["h"].shape == (-(-29 // seq), 1, n, hidden)
+    assert not tr.carries["h"].any() and not tr.carries["c"].any()
+    zeros = np.zeros(tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, zeros, zeros, zeros)
+    with torch.no_grad():
+        mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
+    v = b.valid
+    torch.testing.assert_close(mean[v], b.old_mean[v], atol=1e-5, rtol=0)
+    lp = w.actor.log_prob(mean, b.action, b.mask)
+    torch.testing.assert_close(lp[v], b.old_log_prob[v], atol=1e-4, rtol=1e-5)
