@@ -117,6 +117,7 @@ def _script_flags(variant: str) -> list[str]:
         ("no_smoothness", lambda c: c.reward.joint_acceleration == 0 == c.reward.joint_jerk),
         ("scratch", lambda c: c.actor.init == "scratch" and c.reward.imitation == 0),
         ("no_privileged", lambda c: not c.critic.privileged),
+        ("mlp", lambda c: c.actor.init == "bc" and c.critic.privileged),  # recipe, MLP start
     ],
 )
 def test_ablation_script_flags_make_valid_configs(variant: str, check) -> None:
@@ -135,3 +136,25 @@ def test_no_curriculum_keeps_every_level_at_one() -> None:
     cur = Curriculum(c, 3)
     assert cur.begin_iteration(0.0).tolist() == [1.0, 1.0, 1.0]
     assert update_level(c, 1.0, 0.5, 0.1) == 1.0  # a bad episode does not lower it
+
+
+def test_mlp_variant_needs_an_mlp_core_policy(tmp_path) -> None:
+    """Without MLP_BC (or with an LSTM folder) the script refuses before any run, naming the
+    variable and how to make the policy."""
+    import json
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).parents[2] / "scripts" / "ppo-ablations"
+    bc = tmp_path / "bc"
+    bc.mkdir()
+    (bc / "config.json").write_text(json.dumps({"type": "teleop_lstm", "core": "lstm"}))
+    for mlp_bc in ("", str(bc)):
+        env = {**os.environ, "VARIANTS": "mlp", "MLP_BC": mlp_bc, "OUT": str(tmp_path / "o")}
+        out = subprocess.run(
+            ["bash", str(script), str(bc)], capture_output=True, text=True, env=env, check=False
+        )
+        assert out.returncode == 2, out.stderr
+        assert "needs MLP_BC=FOLDER" in out.stderr and "--policy.core=mlp" in out.stderr
+        assert not (tmp_path / "o").exists()
