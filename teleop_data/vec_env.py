@@ -50,16 +50,16 @@ from teleop_data.contract import (
 )
 from teleop_data.forces import ForceConfig
 from teleop_data.hand_kinematics import HandKinematics
-from teleop_data.loop import EVENT_BUTTONS
 from teleop_data.operators import OperatorConfig, ScriptedOperator, make_operator
 from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import N_ARM_JOINTS, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState
 from teleop_data.tasks import make_task
+from teleop_data.vector.operators import OperatorBatch, PolledFrames
 from teleop_data.vector.physics import BatchScene
 from teleop_data.vector.scene import TaskReader
-from teleop_data.vr_input import BimanualClutch, ButtonEdges
+from teleop_data.vr_input import BimanualClutch, ControllerFrame, HandInput
 
 N_JOINTS = 14
 
@@ -107,9 +107,19 @@ class _Slot:
 
     operator: ScriptedOperator
     clutch: BimanualClutch
-    buttons: ButtonEdges
     safety: SafetyLayer
     frame_time: float | None = None
+
+
+def _frame(polled: PolledFrames, k: int) -> ControllerFrame:
+    hands = [
+        HandInput.trusted(
+            polled.pos[k, a].copy(), polled.quat[k, a].copy(), float(polled.grip[k, a]),
+            float(polled.trigger[k, a]), frozenset(),
+        )
+        for a in (0, 1)
+    ]  # fmt: skip
+    return ControllerFrame(hands[0], hands[1], float(polled.device_time[k]), 0)
 
 
 class G1TeleopVecEnv(VectorEnv):
@@ -197,6 +207,7 @@ class G1TeleopVecEnv(VectorEnv):
             [np.full(N_JOINTS, sc.max_step_rad), np.full(N_JOINTS, np.inf)]
         )
         self._slots: list[_Slot] = [self._make_slot(TASKS[i]) for i in self.slot_task]
+        self._operators = OperatorBatch([s.operator for s in self._slots])
         self._spaces()
         self._alloc()
         self._rng = np.random.default_rng()
@@ -210,7 +221,6 @@ class G1TeleopVecEnv(VectorEnv):
         return _Slot(
             operator=make_operator(task, self.operator_config),
             clutch=BimanualClutch(),
-            buttons=ButtonEdges(),
             safety=SafetyLayer(self._safety_config, ix.q_lower, ix.q_upper, TORQUE_LIMITS),
         )
 
@@ -349,7 +359,6 @@ class G1TeleopVecEnv(VectorEnv):
         q = self._q[slot]
         pos, quat = self._hand_pos[slot], self._hand_quat[slot]
         s.clutch.reset(pos, quat)
-        s.buttons.reset()
         s.safety.reset(q, pos, quat, 0.0)
         s.frame_time = None
         self._last_cmd[slot, :N_JOINTS] = np.minimum(
@@ -365,6 +374,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._elapsed[slot] = 0
         self._episode_seed[slot] = seed
         s.operator.reset(self._scene_state(slot), np.random.default_rng(rng.integers(2**63)))
+        self._operators.bind(slot)
         p = scene.params[row]
         self._noise_amp[slot] = p.encoder_noise_rad
         self._dynamics[slot] = dynamics_vector(
@@ -440,26 +450,21 @@ class G1TeleopVecEnv(VectorEnv):
     def _observe(self, slots: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """TeleopLoop.observe for ``slots`` (default all): the operator's frames through clutch,
         buttons and the input gate (per slot), then every slot's observation (batched)."""
-        todo = range(self.num_envs) if slots is None else slots.tolist()
-        for k in todo:
+        todo = list(range(self.num_envs)) if slots is None else slots.tolist()
+        scenes = [self._scene_state(k) for k in todo]
+        ts = [float(self._t[k]) for k in todo]
+        polled = self._operators.poll(todo, ts, scenes)
+        for k, t, scene in zip(todo, ts, scenes, strict=True):
             s = self._slots[k]
-            t = float(self._t[k])
-            scene = self._scene_state(k)
-            frames = s.operator.poll(t, scene)
-            events: list[str] = []
-            if frames:
-                for f in frames:
-                    for b in s.buttons.update(f):
-                        if b in EVENT_BUTTONS:
-                            events.append(EVENT_BUTTONS[b])
-                newest = frames[-1]
+            if polled.count[k]:
+                newest = _frame(polled, k)
                 states = s.clutch.update(newest, scene.hand_pos, scene.hand_quat)
                 s.frame_time = newest.device_time
                 for arm, st in enumerate(states):
                     if st.just_engaged:
                         s.safety.rebase(arm, st.target_pos, st.target_quat)
                 self._grippers[k] = s.clutch.grippers()
-            self._events[k] = events
+            self._events[k] = polled.events[k]
             self._engaged[k] = s.clutch.engaged()
             pos, quat = s.clutch.targets()
             v = s.safety.check_input(t, s.frame_time, pos, quat)

@@ -96,6 +96,12 @@ class OperatorConfig:
             )
 
 
+def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    """``rng.uniform(lo, hi)`` bit for bit (numpy computes ``lo + (hi - lo) * u`` from one
+    ``random()`` draw), at a third of its call overhead: it runs several times per frame."""
+    return lo + (hi - lo) * rng.random()
+
+
 def min_jerk(s: float) -> float:
     """Minimum-jerk time scaling: 0 → 0, 1 → 1, zero velocity and acceleration at both ends."""
     s = min(max(s, 0.0), 1.0)
@@ -157,22 +163,44 @@ class ScriptedOperator:
         self._script: Iterator[None] = self.script()
 
     def poll(self, t: float, scene: SceneState) -> list[ControllerFrame]:
+        self.observe_scene(scene)
+        frames: list[ControllerFrame] = []
+        while self.frame_due(t):
+            self.begin_frame()
+            self._visual_correction()
+            self._drive_controllers()
+            frames.append(self._emit())
+            self.end_frame()
+        return frames
+
+    # The steps of :meth:`poll`, public so that a batch of operators (``teleop_data.vector.
+    # operators``) can run the per-frame numerics of many of them at once, in the same order.
+    def observe_scene(self, scene: SceneState) -> None:
+        """Remember what is seen at this control tick (the perception history)."""
         self._history.append(scene)
         self._history_t.append(scene.t)
         if len(self._history) > 128:  # keep ~1.3 s of scenes: far more than a reaction delay
             del self._history[:64], self._history_t[:64]
-        frames: list[ControllerFrame] = []
-        c = self.config
-        while True:
-            arrival = self._next_frame_t + self.rng.uniform(*c.latency_s)
-            if arrival > t:
-                break
-            self.t = self._next_frame_t
-            self._advance()
-            frames.append(self._emit())
-            jitter = self.rng.uniform(-c.timestamp_jitter_s, c.timestamp_jitter_s)
-            self._next_frame_t += self.dt + jitter
-        return frames
+
+    def frame_due(self, t: float) -> bool:
+        """Whether the next frame has arrived by control time ``t`` (s); draws its latency."""
+        arrival = self._next_frame_t + _uniform(self.rng, *self.config.latency_s)
+        return not arrival > t
+
+    def begin_frame(self) -> None:
+        """Start the next frame: advance the clock and the script by one frame."""
+        self.t = self._next_frame_t
+        self.seq += 1
+        if not self.finished:
+            try:
+                next(self._script)
+            except StopIteration:
+                self.finished = True
+
+    def end_frame(self) -> None:
+        """Schedule the frame after this one (rate plus timestamp jitter)."""
+        j = self.config.timestamp_jitter_s
+        self._next_frame_t += self.dt + _uniform(self.rng, -j, j)
 
     # ------------------------------------------------------------------ perception
     def see(self) -> SceneState:
@@ -181,33 +209,33 @@ class ScriptedOperator:
         return self._history[max(i - 1, 0)]
 
     # ------------------------------------------------------------------ per frame
-    def _advance(self) -> None:
-        if not self.finished:
-            try:
-                next(self._script)
-            except StopIteration:
-                self.finished = True
-        self._visual_correction()
-        self._drive_controllers()
-
     def _visual_correction(self) -> None:
         """Integrate the seen error between where a hand should have been and where it was."""
-        self._plan_hist.append(self.plan_pos.copy())
-        self._plan_hist_t.append(self.t)
-        if len(self._plan_hist) > 128:
-            del self._plan_hist[:64], self._plan_hist_t[:64]
-        seen = self.see()
-        i = bisect.bisect_right(self._plan_hist_t, seen.t)
-        planned_then = self._plan_hist[max(i - 1, 0)]
+        self.record_plan()
+        planned_then, seen_pos = self.correction_inputs()
         c = self.config
         for k in range(2):
             if not (self._correcting[k] and self.engaged_belief[k]):
                 continue
-            err = planned_then[k] - seen.hand_pos[k]
+            err = planned_then[k] - seen_pos[k]
             self.correction[k] += c.correction_gain * err * self.dt
             n = np.linalg.norm(self.correction[k])
             if n > c.correction_limit_m:
                 self.correction[k] *= c.correction_limit_m / n
+
+    def record_plan(self) -> None:
+        """Remember this frame's intended hand positions (for the visual correction)."""
+        self._plan_hist.append(self.plan_pos.copy())
+        self._plan_hist_t.append(self.t)
+        if len(self._plan_hist) > 128:
+            del self._plan_hist[:64], self._plan_hist_t[:64]
+
+    def correction_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(planned (2, 3) m, seen (2, 3) m): the intended hand positions at the instant of the
+        scene now seen, and the hand positions in that scene (torso frame)."""
+        seen = self.see()
+        i = bisect.bisect_right(self._plan_hist_t, seen.t)
+        return self._plan_hist[max(i - 1, 0)], seen.hand_pos
 
     def _drive_controllers(self) -> None:
         """Move each controller by the change of what the operator intends, mapped from the
@@ -247,7 +275,6 @@ class ScriptedOperator:
                     pressed,
                 )
             )
-        self.seq += 1
         return ControllerFrame(left=hands[0], right=hands[1], device_time=self.t, seq=self.seq)
 
     # ------------------------------------------------------------------ actions

@@ -67,3 +67,28 @@ def _branches(q: np.ndarray, b0: np.ndarray, tr: np.ndarray, mm: tuple) -> None:
         )
     for i in range(4):
         q[..., i] = np.select([b0, b1, b2, b3], [c[i] for c in cand])
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products ``a ⊗ b`` of (..., 4) wxyz quaternions (broadcast), term for term in
+    the order of :func:`teleop_data.transforms.quat_mul`, so bit-identical to it row by row."""
+    aw, ax, ay, az = (a[..., i] for i in range(4))
+    bw, bx, by, bz = (b[..., i] for i in range(4))
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def norm(v: np.ndarray) -> np.ndarray:
+    """(..., d) → (...,) Euclidean norms, summed in index order as ``np.linalg.norm`` of one
+    small vector sums them (so bit-identical to it row by row; tested)."""
+    sq = v[..., 0] * v[..., 0]
+    for i in range(1, v.shape[-1]):
+        sq = sq + v[..., i] * v[..., i]
+    return np.sqrt(sq)
