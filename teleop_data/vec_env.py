@@ -56,10 +56,10 @@ from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import N_ARM_JOINTS, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState
 from teleop_data.tasks import make_task
-from teleop_data.vector.operators import OperatorBatch, PolledFrames
+from teleop_data.vector.inputs import ClutchBatch, InputGateBatch
+from teleop_data.vector.operators import OperatorBatch
 from teleop_data.vector.physics import BatchScene
 from teleop_data.vector.scene import TaskReader
-from teleop_data.vr_input import BimanualClutch, ControllerFrame, HandInput
 
 N_JOINTS = 14
 
@@ -106,20 +106,7 @@ class _Slot:
     """The per-episode input side of one slot (see the module docstring)."""
 
     operator: ScriptedOperator
-    clutch: BimanualClutch
     safety: SafetyLayer
-    frame_time: float | None = None
-
-
-def _frame(polled: PolledFrames, k: int) -> ControllerFrame:
-    hands = [
-        HandInput.trusted(
-            polled.pos[k, a].copy(), polled.quat[k, a].copy(), float(polled.grip[k, a]),
-            float(polled.trigger[k, a]), frozenset(),
-        )
-        for a in (0, 1)
-    ]  # fmt: skip
-    return ControllerFrame(hands[0], hands[1], float(polled.device_time[k]), 0)
 
 
 class G1TeleopVecEnv(VectorEnv):
@@ -208,6 +195,8 @@ class G1TeleopVecEnv(VectorEnv):
         )
         self._slots: list[_Slot] = [self._make_slot(TASKS[i]) for i in self.slot_task]
         self._operators = OperatorBatch([s.operator for s in self._slots])
+        self._clutch = ClutchBatch(n)
+        self._gate = InputGateBatch([s.safety for s in self._slots])
         self._spaces()
         self._alloc()
         self._rng = np.random.default_rng()
@@ -220,7 +209,6 @@ class G1TeleopVecEnv(VectorEnv):
         ix = self._groups[0][2].index
         return _Slot(
             operator=make_operator(task, self.operator_config),
-            clutch=BimanualClutch(),
             safety=SafetyLayer(self._safety_config, ix.q_lower, ix.q_upper, TORQUE_LIMITS),
         )
 
@@ -246,6 +234,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._engaged = np.zeros((n, 2), dtype=bool)
         self._grippers = np.zeros((n, 2))
         self._events: list[list[str]] = [[] for _ in range(n)]
+        self._frame_time = np.full(n, np.nan)  # device time of the newest frame (NaN: none yet)
         self._last_cmd = np.zeros((n, 2 * N_JOINTS))
         self._success = np.zeros(n, dtype=bool)
         self._streak = np.zeros(n, dtype=np.int64)
@@ -358,9 +347,9 @@ class G1TeleopVecEnv(VectorEnv):
         s = self._slots[slot]
         q = self._q[slot]
         pos, quat = self._hand_pos[slot], self._hand_quat[slot]
-        s.clutch.reset(pos, quat)
-        s.safety.reset(q, pos, quat, 0.0)
-        s.frame_time = None
+        self._clutch.reset(slot, pos, quat)
+        self._gate.reset(slot, q, pos, quat, 0.0)
+        self._frame_time[slot] = np.nan
         self._last_cmd[slot, :N_JOINTS] = np.minimum(
             np.maximum(q, self._cmd_lo[:N_JOINTS]), self._cmd_hi[:N_JOINTS]
         )
@@ -447,30 +436,40 @@ class G1TeleopVecEnv(VectorEnv):
         g = self._groups[self._group_of[slot]]
         return g[3].scene_state(self, slot, int(self._row_of[slot]))
 
+    def _input(self, idx: np.ndarray) -> None:
+        """The input side of slots ``idx``: the operators' frames (batched but for their
+        scripts), the clutch on each newest frame and the safety layer's input gate (batched
+        but for rare ticks), into the targets, flags and grippers of those slots."""
+        todo = idx.tolist()
+        scenes = [self._scene_state(k) for k in todo]
+        polled = self._operators.poll(todo, [float(self._t[k]) for k in todo], scenes)
+        rows = idx[polled.count[idx] > 0]
+        if rows.size:
+            frame = (polled.pos[rows], polled.quat[rows], polled.grip[rows], polled.trigger[rows])
+            just = self._clutch.update(rows, frame, self._hand_pos[rows], self._hand_quat[rows])
+            self._frame_time[rows] = polled.device_time[rows]
+            for i, a in zip(*np.nonzero(just), strict=True):
+                k = int(rows[i])
+                self._gate.rebase(
+                    k, int(a), self._clutch.out_pos[k, a], self._clutch.out_quat[k, a]
+                )
+            self._grippers[rows] = self._clutch.gripper[rows]
+        for k in todo:
+            self._events[k] = polled.events[k]
+        self._engaged[idx] = self._clutch.engaged[idx]
+        c = self._clutch
+        ok = self._gate.check(
+            idx, self._t[idx], self._frame_time[idx], c.out_pos[idx], c.out_quat[idx]
+        )
+        self._target_pos[idx] = self._gate.pos[idx]
+        self._target_quat[idx] = self._gate.quat[idx]
+        self._ok[idx] = ok
+
     def _observe(self, slots: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """TeleopLoop.observe for ``slots`` (default all): the operator's frames through clutch,
         buttons and the input gate (per slot), then every slot's observation (batched)."""
-        todo = list(range(self.num_envs)) if slots is None else slots.tolist()
-        scenes = [self._scene_state(k) for k in todo]
-        ts = [float(self._t[k]) for k in todo]
-        polled = self._operators.poll(todo, ts, scenes)
-        for k, t, scene in zip(todo, ts, scenes, strict=True):
-            s = self._slots[k]
-            if polled.count[k]:
-                newest = _frame(polled, k)
-                states = s.clutch.update(newest, scene.hand_pos, scene.hand_quat)
-                s.frame_time = newest.device_time
-                for arm, st in enumerate(states):
-                    if st.just_engaged:
-                        s.safety.rebase(arm, st.target_pos, st.target_quat)
-                self._grippers[k] = s.clutch.grippers()
-            self._events[k] = polled.events[k]
-            self._engaged[k] = s.clutch.engaged()
-            pos, quat = s.clutch.targets()
-            v = s.safety.check_input(t, s.frame_time, pos, quat)
-            self._target_pos[k] = v.target_pos
-            self._target_quat[k] = v.target_quat
-            self._ok[k] = v.ok
+        idx = np.arange(self.num_envs) if slots is None else slots
+        self._input(idx)
         q = self._q
         hand_pos, hand_quat = self._hand_pos, self._hand_quat  # FK of the true q
         if self._noise_amp.any():

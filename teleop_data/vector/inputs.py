@@ -1,0 +1,253 @@
+"""The per-arm clutch and the input gate of the safety layer over N slots.
+
+:class:`ClutchBatch` is N :class:`~teleop_data.vr_input.BimanualClutch` and :class:`InputGateBatch`
+N :class:`~teleop_data.safety.SafetyLayer` input gates, their state held as (N, 2, ...) arrays.
+The ticks that make up nearly all of an episode run in numpy over the slots: an engaged arm that
+stays engaged (the clutch mapping) or a released one that stays released, and a frame that passes
+every check of the gate. Every other tick of a slot, an engage, a release, a non-finite pose, a
+hold or a workspace clamp, goes through that slot's own ``ArmClutch`` / ``SafetyLayer`` (state
+copied in and back), so the rare branches, their logging and counters are the same code as
+``record-session`` and ``evaluate`` run. The batched arithmetic repeats the per-slot one term
+for term (tested bit for bit), except two norms (below).
+
+What stays a loop over slots: the gate's quaternion norm and jump distance are ``math.hypot`` /
+``math.dist`` of each arm, CPython's correctly rounded vector norm that numpy has no ufunc for;
+both are one list comprehension of C calls over the 2N arms (~0.2 µs per arm).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from teleop_data.safety import SafetyLayer
+from teleop_data.transforms import _QUAT_ZUP_FROM_YUP, R_ZUP_FROM_YUP
+from teleop_data.vr_input import ArmClutch, ClutchConfig, HandInput
+
+
+def robot_frame(pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``vr_input.to_robot_frame`` (zero yaw) of (..., 3) WebXR positions (m) and (..., 4) wxyz
+    orientations: robot-frame positions and unit quaternions (w ≥ 0; all-NaN for a zero or
+    non-finite orientation)."""
+    p = pos @ R_ZUP_FROM_YUP.T  # a signed permutation: exact, as R @ p per row
+    w, x, y, z = (quat[..., i] for i in range(4))
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        n = np.sqrt(w * w + x * x + y * y + z * z)
+        good = (n > 1e-12) & (n < np.inf)
+        scale = np.where(w >= 0, 1.0 / n, -1.0 / n)
+        q = (quat @ _QUAT_ZUP_FROM_YUP.T) * scale[..., None]
+    return p, np.where(good[..., None], q, np.nan)
+
+
+class ClutchBatch:
+    """N bimanual clutches (default :class:`ClutchConfig`: zero yaw offset, see the module
+    docstring). State rows: held targets ``pos`` (N, 2, 3) m / ``quat`` (N, 2, 4), this tick's
+    targets ``out_pos`` / ``out_quat`` (NaN where a bad pose was passed on), ``engaged``,
+    ``gripper`` (N, 2)."""
+
+    def __init__(self, n: int, config: ClutchConfig | None = None) -> None:
+        self.config = config if config is not None else ClutchConfig()
+        if self.config.yaw_offset != 0.0:
+            raise ValueError("ClutchBatch supports a zero yaw_offset only")
+        self.arms = [(ArmClutch(self.config), ArmClutch(self.config)) for _ in range(n)]
+        self.pos = np.zeros((n, 2, 3))
+        self.quat = np.zeros((n, 2, 4))
+        self.out_pos = np.zeros((n, 2, 3))
+        self.out_quat = np.zeros((n, 2, 4))
+        self.engaged = np.zeros((n, 2), dtype=bool)
+        self.locked = np.zeros((n, 2), dtype=bool)
+        self.gripper = np.zeros((n, 2))
+        self.pos_offset = np.full((n, 2, 3), np.nan)
+        self.quat_offset = np.full((n, 2, 4, 4), np.nan)
+
+    def reset(self, k: int, hand_pos: np.ndarray, hand_quat: np.ndarray) -> None:
+        """``BimanualClutch.reset`` of slot k: release both arms, hold (2, 3) m / (2, 4)."""
+        for a in (0, 1):
+            self.arms[k][a].reset(hand_pos[a], hand_quat[a])
+            self._pull(k, a)
+            self.out_pos[k, a], self.out_quat[k, a] = self.pos[k, a], self.quat[k, a]
+
+    def update(
+        self,
+        rows: np.ndarray,
+        frame: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        measured_pos: np.ndarray,
+        measured_quat: np.ndarray,
+    ) -> np.ndarray:
+        """``BimanualClutch.update`` of slots ``rows`` (M,) with their newest frames ``frame`` =
+        (WebXR positions (M, 2, 3), orientations (M, 2, 4), grip, trigger (M, 2)), tracked, no
+        buttons; ``measured_pos`` (M, 2, 3) / ``measured_quat`` (M, 2, 4) are the hand poses.
+        Returns ``just_engaged`` (M, 2) bool."""
+        pos, quat, grip, trigger = frame
+        c = self.config
+        g = np.where(np.isfinite(grip), grip, 0.0)
+        eng, locked = self.engaged[rows], self.locked[rows]
+        stay = eng & (g > c.release_threshold)
+        idle = ~eng & ~locked & (g < c.engage_threshold)
+        fin = np.isfinite(trigger)
+        clipped = np.where(trigger < 0.0, 0.0, np.where(trigger > 1.0, 1.0, trigger))
+        gripper = np.where(fin, clipped, self.gripper[rows])
+        ok = self._map(rows, stay, pos, quat)
+        self.gripper[rows] = np.where(stay | idle, gripper, self.gripper[rows])
+        i, a = np.nonzero(idle)
+        self.out_pos[rows[i], a] = self.pos[rows[i], a]  # a released arm holds its target
+        self.out_quat[rows[i], a] = self.quat[rows[i], a]
+        just = np.zeros_like(stay)
+        for i, a in zip(*np.nonzero(~(ok | idle)), strict=True):
+            hand = HandInput.trusted(
+                pos[i, a].copy(), quat[i, a].copy(), float(grip[i, a]), float(trigger[i, a]),
+                frozenset(),
+            )  # fmt: skip
+            just[i, a] = self._one(
+                int(rows[i]), int(a), hand, measured_pos[i, a], measured_quat[i, a]
+            )
+        return just
+
+    def _map(self, rows: np.ndarray, stay: np.ndarray, pos: np.ndarray, quat: np.ndarray):
+        """The clutch mapping of the arms ``stay`` (M, 2) that stay engaged; returns (M, 2)
+        bool, True where it gave a finite target (the others go the per-arm way)."""
+        ok = np.zeros_like(stay)
+        if not stay.any():
+            return ok
+        i, a = np.nonzero(stay)
+        k = rows[i]
+        p, q = robot_frame(pos[i, a], quat[i, a])
+        scale = self.config.position_scale
+        tp = self.pos_offset[k, a] + (p if scale == 1.0 else scale * p)
+        good = np.isfinite(tp[:, 0] + tp[:, 1] + tp[:, 2]) & ~np.isnan(q[:, 0])
+        tq = np.matmul(self.quat_offset[k, a], q[:, :, None])[:, :, 0]
+        last = self.quat[k, a]
+        d = tq[:, 0] * last[:, 0] + tq[:, 1] * last[:, 1] + tq[:, 2] * last[:, 2]
+        d = d + tq[:, 3] * last[:, 3]
+        tq = np.where((d < 0.0)[:, None], -tq, tq)
+        i, a, k, tp, tq = i[good], a[good], k[good], tp[good], tq[good]
+        self.pos[k, a] = self.out_pos[k, a] = tp
+        self.quat[k, a] = self.out_quat[k, a] = tq
+        ok[i, a] = True
+        return ok
+
+    def _one(self, k: int, a: int, hand: HandInput, mp: np.ndarray, mq: np.ndarray) -> bool:
+        """Arm a of slot k through its own ArmClutch; returns just_engaged."""
+        arm = self.arms[k][a]
+        self._push(k, a)
+        st = arm.update(hand, mp, mq)
+        self._pull(k, a)
+        self.out_pos[k, a], self.out_quat[k, a] = st.target_pos, st.target_quat
+        return st.just_engaged
+
+    def _push(self, k: int, a: int) -> None:
+        arm = self.arms[k][a]
+        arm._pos, arm._quat = self.pos[k, a].copy(), self.quat[k, a].copy()
+        arm._quat_list = tuple(self.quat[k, a].tolist())
+        arm._engaged, arm._locked_out = bool(self.engaged[k, a]), bool(self.locked[k, a])
+        arm._gripper = float(self.gripper[k, a])
+        if arm._engaged:
+            arm._pos_offset = self.pos_offset[k, a].copy()
+            arm._quat_offset = self.quat_offset[k, a].copy()
+
+    def _pull(self, k: int, a: int) -> None:
+        arm = self.arms[k][a]
+        self.pos[k, a], self.quat[k, a] = arm._pos, arm._quat
+        self.engaged[k, a], self.locked[k, a] = arm._engaged, arm._locked_out
+        self.gripper[k, a] = arm._gripper
+        if arm._pos_offset is not None:
+            self.pos_offset[k, a] = arm._pos_offset
+            self.quat_offset[k, a] = arm._quat_offset
+
+
+class InputGateBatch:
+    """``SafetyLayer.check_input`` over N slots, each with its own :class:`SafetyLayer` for the
+    rare ticks (see the module docstring). State rows: last accepted targets ``pos`` (N, 2, 3)
+    m / ``quat`` (N, 2, 4), the device clock ``frame_time`` (N,) s (NaN: none yet) and
+    ``t_fresh`` (N,) s."""
+
+    def __init__(self, layers: list[SafetyLayer]) -> None:
+        self.layers = layers
+        n = len(layers)
+        self.pos = np.zeros((n, 2, 3))
+        self.quat = np.zeros((n, 2, 4))
+        self.frame_time = np.full(n, np.nan)
+        self.t_fresh = np.zeros(n)
+        self._stale_holds = np.zeros(n, dtype=bool)  # a batched tick since the layer last ran
+        cfg = layers[0].config
+        self._lo, self._hi = np.array(cfg.workspace_lo), np.array(cfg.workspace_hi)
+        self._stale_s, self._qtol = cfg.stale_timeout_s, cfg.quat_norm_tol
+        self._max_jump = cfg.max_pos_jump_m
+        self._min_dot = math.cos(math.radians(cfg.max_rot_jump_deg) / 2.0)
+
+    def reset(self, k: int, q: np.ndarray, pos: np.ndarray, quat: np.ndarray, t: float) -> None:
+        """``SafetyLayer.reset`` of slot k."""
+        self.layers[k].reset(q, pos, quat, t)
+        self._pull(k)
+
+    def rebase(self, k: int, arm: int, pos: np.ndarray, quat: np.ndarray) -> None:
+        """``SafetyLayer.rebase`` of slot k's ``arm``."""
+        self._push(k)
+        self.layers[k].rebase(arm, pos, quat)
+        self._pull(k)
+
+    def check(
+        self, rows: np.ndarray, t: np.ndarray, frame_time: np.ndarray, pos: np.ndarray,
+        quat: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        """Gate slots ``rows`` (M,) at control times ``t`` (M,) s with device times
+        ``frame_time`` (M,) s (NaN: no frame yet) and clutch targets ``pos`` (M, 2, 3) /
+        ``quat`` (M, 2, 4). Updates ``self.pos`` / ``self.quat``; returns ok (M, 2) bool."""
+        last_ft = self.frame_time[rows]
+        with np.errstate(invalid="ignore"):
+            clock_ok = np.isfinite(frame_time) & np.isfinite(t) & ~(frame_time < last_ft)
+            newer = np.isnan(last_ft) | (frame_time > last_ft)
+        t_fresh = np.where(newer, t, self.t_fresh[rows])
+        clock_ok &= ~(t - t_fresh > self._stale_s)
+        p_l, q_l = pos.reshape(-1, 3).tolist(), quat.reshape(-1, 4).tolist()
+        n = np.array([math.hypot(*v) for v in q_l]).reshape(-1, 2)
+        jump = np.array(
+            [
+                math.dist(v, w)
+                for v, w in zip(p_l, self.pos[rows].reshape(-1, 3).tolist(), strict=True)
+            ]
+        ).reshape(-1, 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            qn = quat / n[..., None]
+            last = self.quat[rows]
+            dot = qn[..., 0] * last[..., 0] + qn[..., 1] * last[..., 1] + qn[..., 2] * last[..., 2]
+            dot = np.abs(dot + qn[..., 3] * last[..., 3])
+            arm_ok = np.isfinite(pos).all(-1) & np.isfinite(quat).all(-1)
+            arm_ok &= (np.abs(n - 1.0) <= self._qtol) & (jump <= self._max_jump)
+            arm_ok &= (dot >= self._min_dot) & ((pos >= self._lo) & (pos <= self._hi)).all(-1)
+        common = clock_ok & arm_ok.all(axis=1)
+        ok = np.ones((rows.size, 2), dtype=bool)
+        c = rows[common]
+        self.pos[c], self.quat[c] = pos[common], qn[common]
+        self.t_fresh[c] = t_fresh[common]
+        self.frame_time[c] = frame_time[common]
+        self._stale_holds[c] = True
+        for i in np.flatnonzero(~common).tolist():
+            ok[i] = self._one(int(rows[i]), float(t[i]), float(frame_time[i]), pos[i], quat[i])
+        return ok
+
+    def _one(self, k: int, t: float, ft: float, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        self._push(k)
+        v = self.layers[k].check_input(t, None if math.isnan(ft) else ft, pos, quat)
+        self._pull(k)
+        return v.ok
+
+    def _push(self, k: int) -> None:
+        layer = self.layers[k]
+        layer._set_targets(self.pos[k].tolist(), self.quat[k].tolist())
+        ft = float(self.frame_time[k])
+        layer._frame_time = None if math.isnan(ft) else ft
+        layer._t_fresh = float(self.t_fresh[k])
+        if self._stale_holds[k]:  # the batched ticks since held nothing
+            layer._holding_now = set()
+            self._stale_holds[k] = False
+
+    def _pull(self, k: int) -> None:
+        layer = self.layers[k]
+        self.pos[k], self.quat[k] = layer._last_pos, layer._last_quat
+        self.frame_time[k] = np.nan if layer._frame_time is None else layer._frame_time
+        self.t_fresh[k] = layer._t_fresh
+
+
+__all__ = ["ClutchBatch", "InputGateBatch", "robot_frame"]
