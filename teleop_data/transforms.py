@@ -115,16 +115,28 @@ def quat_angle(a: Array, b: Array) -> float:
 
 def quat_slerp(a: Array, b: Array, t: float) -> Array:
     """Spherical interpolation from ``a`` (t=0) to ``b`` (t=1) along the short arc."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    d = float(np.dot(a, b))
+    # Python floats, in the order numpy's dot, norm, arccos and sin give (the same doubles: the
+    # scripted operator calls this every frame, where numpy's per-call cost dominated).
+    aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
+    bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
+    d = aw * bw + ax * bx + ay * by + az * bz
     if d < 0.0:  # q and -q are the same rotation: take the short way round
-        b, d = -b, -d
+        bw, bx, by, bz, d = -bw, -bx, -by, -bz, -d
     if d > 0.9995:
-        q = a + t * (b - a)
+        q = np.array(
+            [aw + t * (bw - aw), ax + t * (bx - ax), ay + t * (by - ay), az + t * (bz - az)]
+        )
         return q / np.linalg.norm(q)
-    th = np.arccos(d)
-    return (np.sin((1 - t) * th) * a + np.sin(t * th) * b) / np.sin(th)
+    th = math.acos(d)
+    s0, s1, st = math.sin((1 - t) * th), math.sin(t * th), math.sin(th)
+    return np.array(
+        [
+            (s0 * aw + s1 * bw) / st,
+            (s0 * ax + s1 * bx) / st,
+            (s0 * ay + s1 * by) / st,
+            (s0 * az + s1 * bz) / st,
+        ]
+    )
 
 
 def axis_angle_to_quat(axis: Array, angle: float) -> Array:

@@ -7,11 +7,13 @@ process's cores) that runs the 250 Hz PD and the palm forces of all its slots at
 command gate of the safety layer, the observation, the reward, success and the episode status
 are numpy over the leading N axis.
 
-What stays per episode, in Python, and why: the scripted operator (a generator program per
-episode, reacting to what it sees; its frames then pass the per-arm clutch, the button edges and
-the input gate of the safety layer, the objects of :mod:`teleop_data.vr_input` and
-:mod:`teleop_data.safety`, so that the batched environment runs the very same input code as
-``record-session`` and ``evaluate``). ``docs/benchmarks.md`` measures what that costs.
+The input side is batched too, around what must stay per episode: each slot's scripted operator
+is a generator program of its own (reacting to what it sees), stepped once per frame in a short
+Python loop, while the per-frame numerics of all operators (visual correction, controller drive,
+tremor; :mod:`teleop_data.vector.operators`), the per-arm clutch and the input gate of the
+safety layer (:mod:`teleop_data.vector.inputs`) run in numpy over the slots. Rare ticks (an
+engage or release, a hold, a clamp) go through the slot's own ``ArmClutch`` / ``SafetyLayer``,
+the objects ``record-session`` and ``evaluate`` run. ``docs/benchmarks.md`` measures the cost.
 
 With randomisation off, slot k's episode with seed s reproduces ``G1TeleopEnv`` with seed s
 given the same actions: the physics and the joint state bit for bit, the torso-frame poses to

@@ -151,3 +151,28 @@ def test_yup_to_zup_quat_invalid_gives_nan() -> None:
     assert np.isnan(yup_to_zup_quat([0.0, 0, 0, 0])).all()
     assert np.isnan(yup_to_zup_quat([np.nan, 0, 0, 1])).all()
     assert np.isnan(yup_to_zup_quat([np.inf, 0, 0, 1])).all()
+
+
+def _slerp_numpy(a, b, t):
+    """quat_slerp as numpy arithmetic (its former body): the float version must match it."""
+    d = float(np.dot(a, b))
+    if d < 0.0:
+        b, d = -b, -d
+    if d > 0.9995:
+        q = a + t * (b - a)
+        return q / np.linalg.norm(q)
+    th = np.arccos(d)
+    return (np.sin((1 - t) * th) * a + np.sin(t * th) * b) / np.sin(th)
+
+
+def test_quat_slerp_is_bit_identical_to_its_numpy_form():
+    from teleop_data.transforms import quat_slerp
+
+    rng = np.random.default_rng(0)
+    for i in range(3000):
+        a = rng.normal(size=4)
+        a /= np.linalg.norm(a)
+        b = a + rng.choice([1e-4, 0.01, 1.0]) * rng.normal(size=4)
+        b = (b if i % 3 else -b) / np.linalg.norm(b)
+        t = rng.uniform(0.0, 1.0)
+        np.testing.assert_array_equal(quat_slerp(a, b, t), _slerp_numpy(a, b, t))
