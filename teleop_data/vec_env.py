@@ -7,11 +7,13 @@ process's cores) that runs the 250 Hz PD and the palm forces of all its slots at
 command gate of the safety layer, the observation, the reward, success and the episode status
 are numpy over the leading N axis.
 
-What stays per episode, in Python, and why: the scripted operator (a generator program per
-episode, reacting to what it sees; its frames then pass the per-arm clutch, the button edges and
-the input gate of the safety layer, the objects of :mod:`teleop_data.vr_input` and
-:mod:`teleop_data.safety`, so that the batched environment runs the very same input code as
-``record-session`` and ``evaluate``). ``docs/benchmarks.md`` measures what that costs.
+The input side is batched too, around what must stay per episode: each slot's scripted operator
+is a generator program of its own (reacting to what it sees), stepped once per frame in a short
+Python loop, while the per-frame numerics of all operators (visual correction, controller drive,
+tremor; :mod:`teleop_data.vector.operators`), the per-arm clutch and the input gate of the
+safety layer (:mod:`teleop_data.vector.inputs`) run in numpy over the slots. Rare ticks (an
+engage or release, a hold, a clamp) go through the slot's own ``ArmClutch`` / ``SafetyLayer``,
+the objects ``record-session`` and ``evaluate`` run. ``docs/benchmarks.md`` measures the cost.
 
 With randomisation off, slot k's episode with seed s reproduces ``G1TeleopEnv`` with seed s
 given the same actions: the physics and the joint state bit for bit, the torso-frame poses to
@@ -50,16 +52,16 @@ from teleop_data.contract import (
 )
 from teleop_data.forces import ForceConfig
 from teleop_data.hand_kinematics import HandKinematics
-from teleop_data.loop import EVENT_BUTTONS
 from teleop_data.operators import OperatorConfig, ScriptedOperator, make_operator
 from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import N_ARM_JOINTS, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState
 from teleop_data.tasks import make_task
+from teleop_data.vector.inputs import ClutchBatch, InputGateBatch
+from teleop_data.vector.operators import OperatorBatch
 from teleop_data.vector.physics import BatchScene
 from teleop_data.vector.scene import TaskReader
-from teleop_data.vr_input import BimanualClutch, ButtonEdges
 
 N_JOINTS = 14
 
@@ -106,10 +108,7 @@ class _Slot:
     """The per-episode input side of one slot (see the module docstring)."""
 
     operator: ScriptedOperator
-    clutch: BimanualClutch
-    buttons: ButtonEdges
     safety: SafetyLayer
-    frame_time: float | None = None
 
 
 class G1TeleopVecEnv(VectorEnv):
@@ -197,6 +196,9 @@ class G1TeleopVecEnv(VectorEnv):
             [np.full(N_JOINTS, sc.max_step_rad), np.full(N_JOINTS, np.inf)]
         )
         self._slots: list[_Slot] = [self._make_slot(TASKS[i]) for i in self.slot_task]
+        self._operators = OperatorBatch([s.operator for s in self._slots])
+        self._clutch = ClutchBatch(n)
+        self._gate = InputGateBatch([s.safety for s in self._slots])
         self._spaces()
         self._alloc()
         self._rng = np.random.default_rng()
@@ -209,8 +211,6 @@ class G1TeleopVecEnv(VectorEnv):
         ix = self._groups[0][2].index
         return _Slot(
             operator=make_operator(task, self.operator_config),
-            clutch=BimanualClutch(),
-            buttons=ButtonEdges(),
             safety=SafetyLayer(self._safety_config, ix.q_lower, ix.q_upper, TORQUE_LIMITS),
         )
 
@@ -236,6 +236,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._engaged = np.zeros((n, 2), dtype=bool)
         self._grippers = np.zeros((n, 2))
         self._events: list[list[str]] = [[] for _ in range(n)]
+        self._frame_time = np.full(n, np.nan)  # device time of the newest frame (NaN: none yet)
         self._last_cmd = np.zeros((n, 2 * N_JOINTS))
         self._success = np.zeros(n, dtype=bool)
         self._streak = np.zeros(n, dtype=np.int64)
@@ -348,10 +349,9 @@ class G1TeleopVecEnv(VectorEnv):
         s = self._slots[slot]
         q = self._q[slot]
         pos, quat = self._hand_pos[slot], self._hand_quat[slot]
-        s.clutch.reset(pos, quat)
-        s.buttons.reset()
-        s.safety.reset(q, pos, quat, 0.0)
-        s.frame_time = None
+        self._clutch.reset(slot, pos, quat)
+        self._gate.reset(slot, q, pos, quat, 0.0)
+        self._frame_time[slot] = np.nan
         self._last_cmd[slot, :N_JOINTS] = np.minimum(
             np.maximum(q, self._cmd_lo[:N_JOINTS]), self._cmd_hi[:N_JOINTS]
         )
@@ -365,6 +365,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._elapsed[slot] = 0
         self._episode_seed[slot] = seed
         s.operator.reset(self._scene_state(slot), np.random.default_rng(rng.integers(2**63)))
+        self._operators.bind(slot)
         p = scene.params[row]
         self._noise_amp[slot] = p.encoder_noise_rad
         self._dynamics[slot] = dynamics_vector(
@@ -437,35 +438,40 @@ class G1TeleopVecEnv(VectorEnv):
         g = self._groups[self._group_of[slot]]
         return g[3].scene_state(self, slot, int(self._row_of[slot]))
 
+    def _input(self, idx: np.ndarray) -> None:
+        """The input side of slots ``idx``: the operators' frames (batched but for their
+        scripts), the clutch on each newest frame and the safety layer's input gate (batched
+        but for rare ticks), into the targets, flags and grippers of those slots."""
+        todo = idx.tolist()
+        scenes = [self._scene_state(k) for k in todo]
+        polled = self._operators.poll(todo, [float(self._t[k]) for k in todo], scenes)
+        rows = idx[polled.count[idx] > 0]
+        if rows.size:
+            frame = (polled.pos[rows], polled.quat[rows], polled.grip[rows], polled.trigger[rows])
+            just = self._clutch.update(rows, frame, self._hand_pos[rows], self._hand_quat[rows])
+            self._frame_time[rows] = polled.device_time[rows]
+            for i, a in zip(*np.nonzero(just), strict=True):
+                k = int(rows[i])
+                self._gate.rebase(
+                    k, int(a), self._clutch.out_pos[k, a], self._clutch.out_quat[k, a]
+                )
+            self._grippers[rows] = self._clutch.gripper[rows]
+        for k in todo:
+            self._events[k] = polled.events[k]
+        self._engaged[idx] = self._clutch.engaged[idx]
+        c = self._clutch
+        ok = self._gate.check(
+            idx, self._t[idx], self._frame_time[idx], c.out_pos[idx], c.out_quat[idx]
+        )
+        self._target_pos[idx] = self._gate.pos[idx]
+        self._target_quat[idx] = self._gate.quat[idx]
+        self._ok[idx] = ok
+
     def _observe(self, slots: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """TeleopLoop.observe for ``slots`` (default all): the operator's frames through clutch,
         buttons and the input gate (per slot), then every slot's observation (batched)."""
-        todo = range(self.num_envs) if slots is None else slots.tolist()
-        for k in todo:
-            s = self._slots[k]
-            t = float(self._t[k])
-            scene = self._scene_state(k)
-            frames = s.operator.poll(t, scene)
-            events: list[str] = []
-            if frames:
-                for f in frames:
-                    for b in s.buttons.update(f):
-                        if b in EVENT_BUTTONS:
-                            events.append(EVENT_BUTTONS[b])
-                newest = frames[-1]
-                states = s.clutch.update(newest, scene.hand_pos, scene.hand_quat)
-                s.frame_time = newest.device_time
-                for arm, st in enumerate(states):
-                    if st.just_engaged:
-                        s.safety.rebase(arm, st.target_pos, st.target_quat)
-                self._grippers[k] = s.clutch.grippers()
-            self._events[k] = events
-            self._engaged[k] = s.clutch.engaged()
-            pos, quat = s.clutch.targets()
-            v = s.safety.check_input(t, s.frame_time, pos, quat)
-            self._target_pos[k] = v.target_pos
-            self._target_quat[k] = v.target_quat
-            self._ok[k] = v.ok
+        idx = np.arange(self.num_envs) if slots is None else slots
+        self._input(idx)
         q = self._q
         hand_pos, hand_quat = self._hand_pos, self._hand_quat  # FK of the true q
         if self._noise_amp.any():
