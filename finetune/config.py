@@ -20,6 +20,8 @@ ENV_KINDS: tuple[str, ...] = ("auto", "vector", "standin")
 BACKENDS: tuple[str, ...] = ("process", "ray")
 ACTOR_INITS: tuple[str, ...] = ("bc", "scratch")
 ACTOR_TRAINABLE: tuple[str, ...] = ("all", "head", "last_layer")
+DEFAULT_STD_Q_RAD: dict[str, float] = {"absolute": 0.02, "relative": 0.005}
+"""ActorConfig.std_q_rad when left None, by the BC policy's ``action_mode`` (rad)."""
 
 
 def _positive_int(owner: str, name: str, v: Any, minimum: int = 1) -> None:
@@ -128,14 +130,16 @@ class RolloutConfig:
 class ActorConfig:
     """The actor (the BC policy itself) and its optimiser."""
 
-    std_q_rad: float = 0.005
+    std_q_rad: float | None = None
     """Initial exploration std of the joint targets, rad (converted to normalised units through
-    the BC action scales). Not the 0.02 rad one might expect: the relative-action BC policy does
-    not undo per-tick target noise, which accumulates; with 0.02 rad its tracking error grew to
-    9–20 cm within 400 ticks at 0 N, with 0.005 rad to ~6 cm (docs/design.md § Fine-tuning)."""
-    std_tau_nm: float = 0.25
-    """Initial exploration std of the feed-forward torques, N·m (0.5 N·m alone: ~5 cm after
-    800 ticks)."""
+    the BC action scales). None (the default) picks by the BC policy's ``action_mode`` when the
+    run starts, and the run's saved config holds the value picked
+    (:data:`DEFAULT_STD_Q_RAD`): 0.02 rad for ``absolute`` targets, 0.005 rad for ``relative``
+    ones. The relative policy does not undo per-tick target noise, which accumulates: with
+    0.02 rad its tracking error grew to 9–20 cm within 400 ticks at 0 N, with 0.005 rad to
+    ~6 cm (docs/design.md § Fine-tuning)."""
+    std_tau_nm: float = 0.5
+    """Initial exploration std of the feed-forward torques, N·m."""
     lr: float = 2e-5
     """Initial actor learning rate (Adam); moved by the adaptive-KL schedule."""
     lr_min: float = 1e-6
@@ -180,7 +184,9 @@ class ActorConfig:
                 f"ActorConfig.trainable must be 'all' with init='scratch' (re-initialised "
                 f"layers that are never trained are noise), got {self.trainable!r}"
             )
-        for n in ("std_q_rad", "std_tau_nm", "lr_min", "lr_max", "kl_target", "kl_stop"):
+        if self.std_q_rad is not None:
+            _finite("ActorConfig", "std_q_rad", self.std_q_rad, 0.0, open_lo=True)
+        for n in ("std_tau_nm", "lr_min", "lr_max", "kl_target", "kl_stop"):
             _finite("ActorConfig", n, getattr(self, n), 0.0, open_lo=True)
         _finite("ActorConfig", "lr", self.lr, 0.0)
         if not self.lr_min <= self.lr_max:

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from finetune import checkpoint as ckpt
 from finetune.actor_critic import Actor, Critic, Normaliser, load_pretrained
 from finetune.algorithms.ppo import PPO, explained_variance, gae, next_values_of
-from finetune.config import FinetuneConfig
+from finetune.config import DEFAULT_STD_Q_RAD, FinetuneConfig
 from finetune.curriculum import Curriculum
 from finetune.rewards import TERMS
 from finetune.rollout import RolloutRequest, config_worker_specs, make_backend
@@ -37,6 +37,8 @@ class Learner:
     def __init__(self, cfg: FinetuneConfig, policy_dir: Path, init_std: bool = True) -> None:
         self.cfg = cfg
         policy, self.pre, self.post = load_pretrained(policy_dir)
+        if cfg.actor.std_q_rad is None:  # resolved here, so the saved config holds the value
+            cfg.actor.std_q_rad = DEFAULT_STD_Q_RAD[policy.config.action_mode]
         self.norm = Normaliser.from_processors(self.pre, self.post)
         if init_std and cfg.actor.init == "scratch":  # a fresh run of the ablation
             reinitialize(policy, cfg.rollout.seed)

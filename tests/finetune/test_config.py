@@ -66,3 +66,30 @@ def test_run_level_checks() -> None:
             policy="p", out="o", env=EnvConfig(num_envs=5), rollout=RolloutConfig(workers=2)
         )
     assert ActorConfig(lr=0.0).lr == 0.0  # the frozen-actor control run
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_default_std_is_picked_by_the_policy_action_mode(tmp_path, mode) -> None:
+    """std_q_rad=None resolves to DEFAULT_STD_Q_RAD[action_mode] when the learner starts; the
+    config (which the run then saves) holds the value, and the actor's std is that in rad."""
+    import numpy as np
+    from helpers import make_tiny_policy_folder
+
+    from finetune.config import DEFAULT_STD_Q_RAD, EnvConfig, FinetuneConfig
+    from finetune.train import Learner
+
+    folder = make_tiny_policy_folder(tmp_path / "bc", action_mode=mode)
+    cfg = FinetuneConfig(
+        policy=str(folder), out=str(tmp_path / "o"), env=EnvConfig(kind="standin", num_envs=2)
+    )
+    assert cfg.actor.std_q_rad is None
+    learner = Learner(cfg, folder)
+    assert (
+        cfg.actor.std_q_rad
+        == DEFAULT_STD_Q_RAD[mode]
+        == {"absolute": 0.02, "relative": 0.005}[mode]
+    )
+    std = learner.actor.physical_std()
+    np.testing.assert_allclose(std[:14], cfg.actor.std_q_rad, rtol=1e-5)
+    np.testing.assert_allclose(std[14:], cfg.actor.std_tau_nm, rtol=1e-5)
+    assert FinetuneConfig.from_dict(cfg.to_dict()).actor.std_q_rad == cfg.actor.std_q_rad
