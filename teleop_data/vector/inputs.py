@@ -49,7 +49,11 @@ class ClutchBatch:
     def __init__(self, n: int, config: ClutchConfig | None = None) -> None:
         self.config = config if config is not None else ClutchConfig()
         if self.config.yaw_offset != 0.0:
-            raise ValueError("ClutchBatch supports a zero yaw_offset only")
+            raise ValueError(
+                f"ClutchConfig.yaw_offset must be 0 for ClutchBatch (its batched mapping has no "
+                f"yaw), got {self.config.yaw_offset}: use per-slot BimanualClutch for a "
+                f"yawed clutch"
+            )
         self.arms = [(ArmClutch(self.config), ArmClutch(self.config)) for _ in range(n)]
         self.pos = np.zeros((n, 2, 3))
         self.quat = np.zeros((n, 2, 4))

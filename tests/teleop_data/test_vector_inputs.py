@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import pytest
 
 from teleop_data.robot import TORQUE_LIMITS
 from teleop_data.safety import SafetyConfig, SafetyLayer
@@ -138,3 +139,10 @@ def test_input_gate_batch_matches_safety_layer():
         kinds |= set(refs[k].counts)
     assert {"stale", "pos_jump", "rot_jump", "workspace_clamp", "bad_quat", "nonfinite"} <= kinds
     assert oks > 1000
+
+
+def test_clutch_batch_refuses_a_yaw_offset() -> None:
+    from teleop_data.vr_input import ClutchConfig
+
+    with pytest.raises(ValueError, match=r"ClutchConfig.yaw_offset must be 0 .* got 0.3"):
+        ClutchBatch(2, ClutchConfig(yaw_offset=0.3))
