@@ -9,6 +9,7 @@ the y-up → z-up one lives here.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -44,16 +45,22 @@ def quat_normalize(q: Array) -> Array:
 def quat_mul(a: Array, b: Array) -> Array:
     """Hamilton product ``a ⊗ b`` of two wxyz quaternions, shape (4,)."""
     # Python floats: indexing a small ndarray element by element is several times slower.
-    aw, ax, ay, az = a.tolist() if isinstance(a, np.ndarray) else a
-    bw, bx, by, bz = b.tolist() if isinstance(b, np.ndarray) else b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    a = a.tolist() if isinstance(a, np.ndarray) else a
+    b = b.tolist() if isinstance(b, np.ndarray) else b
+    return np.array(quat_mul_floats(a, b))
+
+
+def quat_mul_floats(a: Sequence[float], b: Sequence[float]) -> list[float]:
+    """:func:`quat_mul` of two wxyz quaternions given as 4 floats each, as a list of 4 floats
+    (for chains of products that build one array at the end)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
 
 
 def quat_conj(q: Array) -> Array:
@@ -113,8 +120,23 @@ def quat_angle(a: Array, b: Array) -> float:
     return 2.0 * float(np.arctan2(np.linalg.norm(r[1:]), abs(r[0])))
 
 
+def vec_norm(v: Array) -> float:
+    """``np.linalg.norm`` of a float vector (or matrix: Frobenius), bit for bit: numpy computes
+    it as ``sqrt(v·v)`` with ``ndarray.dot``, which this calls directly, skipping the wrapper
+    (~2 µs of a ~2.5 µs call; the scripted operators take several norms a frame)."""
+    x = v.ravel()
+    return math.sqrt(x.dot(x))
+
+
 def quat_slerp(a: Array, b: Array, t: float) -> Array:
     """Spherical interpolation from ``a`` (t=0) to ``b`` (t=1) along the short arc."""
+    return slerp_path(a, b)(t)
+
+
+def slerp_path(a: Array, b: Array) -> Callable[[float], Array]:
+    """``t ↦ quat_slerp(a, b, t)`` with the part that does not depend on t (the short-arc
+    flip, the angle and its sine) done once: a minimum-jerk segment evaluates one path at
+    every frame."""
     # Python floats, in the order numpy's dot, norm, arccos and sin give (the same doubles: the
     # scripted operator calls this every frame, where numpy's per-call cost dominated).
     aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
@@ -123,20 +145,29 @@ def quat_slerp(a: Array, b: Array, t: float) -> Array:
     if d < 0.0:  # q and -q are the same rotation: take the short way round
         bw, bx, by, bz, d = -bw, -bx, -by, -bz, -d
     if d > 0.9995:
-        q = np.array(
-            [aw + t * (bw - aw), ax + t * (bx - ax), ay + t * (by - ay), az + t * (bz - az)]
-        )
-        return q / np.linalg.norm(q)
+
+        def lerp(t: float) -> Array:
+            q = np.array(
+                [aw + t * (bw - aw), ax + t * (bx - ax), ay + t * (by - ay), az + t * (bz - az)]
+            )
+            return q / vec_norm(q)
+
+        return lerp
     th = math.acos(d)
-    s0, s1, st = math.sin((1 - t) * th), math.sin(t * th), math.sin(th)
-    return np.array(
-        [
-            (s0 * aw + s1 * bw) / st,
-            (s0 * ax + s1 * bx) / st,
-            (s0 * ay + s1 * by) / st,
-            (s0 * az + s1 * bz) / st,
-        ]
-    )
+    st = math.sin(th)
+
+    def arc(t: float) -> Array:
+        s0, s1 = math.sin((1 - t) * th), math.sin(t * th)
+        return np.array(
+            [
+                (s0 * aw + s1 * bw) / st,
+                (s0 * ax + s1 * bx) / st,
+                (s0 * ay + s1 * by) / st,
+                (s0 * az + s1 * bz) / st,
+            ]
+        )
+
+    return arc
 
 
 def axis_angle_to_quat(axis: Array, angle: float) -> Array:
@@ -147,6 +178,22 @@ def axis_angle_to_quat(axis: Array, angle: float) -> Array:
         return np.array([1.0, 0.0, 0.0, 0.0])
     axis = axis / n
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+_BASIS = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def basis_axis_quat(i: int, angle: float) -> list[float]:
+    """``axis_angle_to_quat(e_i, angle)`` for the unit axis e_i (i = 0, 1, 2: x, y, z) as 4
+    floats, bit for bit (the axis needs no normalising; a zero angle needs no cos/sin call:
+    cos(±0) = 1 and sin(±0) = ±0 exactly)."""
+    h = angle / 2
+    if h == 0.0:
+        c, s = 1.0, float(h)
+    else:
+        c, s = float(np.cos(h)), float(np.sin(h))
+    ex, ey, ez = _BASIS[i]
+    return [c, s * ex, s * ey, s * ez]
 
 
 def quat_to_rotvec(q: Array) -> Array:

@@ -438,13 +438,27 @@ class G1TeleopVecEnv(VectorEnv):
         g = self._groups[self._group_of[slot]]
         return g[3].scene_state(self, slot, int(self._row_of[slot]))
 
+    def _scenes(self, idx: np.ndarray) -> list[SceneState]:
+        """What the operators of slots ``idx`` (M,) see now, in that order (per task batched)."""
+        if len(self._groups) == 1:
+            return self._groups[0][3].scene_states(self, idx, self._row_of[idx])
+        out: list[SceneState] = [None] * idx.size  # type: ignore[list-item]
+        group = self._group_of[idx]
+        for gi, (_, _, _, reader) in enumerate(self._groups):
+            where = np.flatnonzero(group == gi)
+            if where.size:
+                slots = idx[where]
+                got = reader.scene_states(self, slots, self._row_of[slots])
+                for i, scene in zip(where.tolist(), got, strict=True):
+                    out[i] = scene
+        return out
+
     def _input(self, idx: np.ndarray) -> None:
         """The input side of slots ``idx``: the operators' frames (batched but for their
         scripts), the clutch on each newest frame and the safety layer's input gate (batched
         but for rare ticks), into the targets, flags and grippers of those slots."""
         todo = idx.tolist()
-        scenes = [self._scene_state(k) for k in todo]
-        polled = self._operators.poll(todo, [float(self._t[k]) for k in todo], scenes)
+        polled = self._operators.poll(todo, self._t[idx].tolist(), self._scenes(idx))
         rows = idx[polled.count[idx] > 0]
         if rows.size:
             frame = (polled.pos[rows], polled.quat[rows], polled.grip[rows], polled.trigger[rows])

@@ -26,12 +26,15 @@ import numpy as np
 from teleop_data.sim import SceneState
 from teleop_data.transforms import (
     R_ZUP_FROM_YUP,
-    axis_angle_to_quat,
+    basis_axis_quat,
     quat_angle,
     quat_conj,
     quat_mul,
+    quat_mul_floats,
     quat_normalize,
     quat_slerp,
+    slerp_path,
+    vec_norm,
 )
 from teleop_data.vr_input import ControllerFrame, HandInput
 
@@ -111,9 +114,10 @@ def min_jerk(s: float) -> float:
 def hand_quat(yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
     """Torso-frame hand orientation: yaw about z, then pitch about the hand's y, then roll about
     its x (a positive pitch points the fingers down)."""
-    q = axis_angle_to_quat([0, 0, 1], yaw)
-    q = quat_mul(q, axis_angle_to_quat([0, 1, 0], pitch))
-    return quat_mul(q, axis_angle_to_quat([1, 0, 0], roll))
+    # The products of axis_angle_to_quat about z, y and x, in Python floats (the same doubles;
+    # the door operator builds one every frame).
+    q = quat_mul_floats(basis_axis_quat(2, yaw), basis_axis_quat(1, pitch))
+    return np.array(quat_mul_floats(q, basis_axis_quat(0, roll)))
 
 
 class ScriptedOperator:
@@ -219,7 +223,7 @@ class ScriptedOperator:
                 continue
             err = planned_then[k] - seen_pos[k]
             self.correction[k] += c.correction_gain * err * self.dt
-            n = np.linalg.norm(self.correction[k])
+            n = vec_norm(self.correction[k])
             if n > c.correction_limit_m:
                 self.correction[k] *= c.correction_limit_m / n
 
@@ -358,7 +362,7 @@ class ScriptedOperator:
         c = self.config
         v = speed or self.speed
         start = {k: (self.plan_pos[k].copy(), self.plan_quat[k].copy()) for k in goals}
-        dist = max(np.linalg.norm(g[0] - start[k][0]) for k, g in goals.items())
+        dist = max(vec_norm(g[0] - start[k][0]) for k, g in goals.items())
         ang = max(quat_angle(g[1], start[k][1]) for k, g in goals.items())
         duration = max(min_duration, dist / v, ang / 1.5)
         ends = {}
@@ -378,13 +382,18 @@ class ScriptedOperator:
         yield from self.settle(tuple(goals), settle, settle_tol)
 
     def _segment(self, start, ends, duration: float) -> Steps:
+        """Minimum-jerk segment of the intended poses from ``start`` to ``ends`` (per arm:
+        position (3,) m, wxyz quaternion), read once at its start, over ``duration`` s."""
         n = max(1, int(math.ceil(duration / self.dt)))
+        paths = []
+        for k, (ep, eq) in ends.items():
+            sp, sq = start[k]
+            paths.append((k, sp, ep - sp, slerp_path(sq, eq)))
         for i in range(n):
             s = min_jerk((i + 1) / n)
-            for k, (ep, eq) in ends.items():
-                sp, sq = start[k]
-                self.plan_pos[k] = sp + (ep - sp) * s
-                self.plan_quat[k] = quat_slerp(sq, eq, s)
+            for k, sp, dp, rot in paths:
+                self.plan_pos[k] = sp + dp * s
+                self.plan_quat[k] = rot(s)
             yield
 
     def settle(self, arms: tuple[int, ...], max_time: float, tol: float) -> Steps:
@@ -392,7 +401,7 @@ class ScriptedOperator:
         t_end = self.t + max_time
         while self.t < t_end:
             seen = self.see()
-            if all(np.linalg.norm(seen.hand_pos[k] - self.plan_pos[k]) < tol for k in arms):
+            if all(vec_norm(seen.hand_pos[k] - self.plan_pos[k]) < tol for k in arms):
                 break
             yield
 
@@ -412,7 +421,7 @@ class ScriptedOperator:
                 return True
             for k, (gp, gq) in goal(seen, self.t - t0).items():
                 step = gp - self.plan_pos[k]
-                n = np.linalg.norm(step)
+                n = vec_norm(step)
                 lim = max_speed * self.dt
                 if n > lim:
                     step *= lim / n
@@ -424,7 +433,7 @@ class ScriptedOperator:
     def maybe_regrip(self, arms: tuple[int, ...]) -> Steps:
         """Now and then re-centre a controller that has travelled far from where it started."""
         for k in arms:
-            far = np.linalg.norm(self.ctrl_pos[k] - self.ctrl_home[k]) > 0.08
+            far = vec_norm(self.ctrl_pos[k] - self.ctrl_home[k]) > 0.08
             if far and self.rng.random() < self.config.regrip_prob:
                 yield from self.regrip(k)
 

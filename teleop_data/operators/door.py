@@ -21,10 +21,13 @@ def push_pose(seen, angle: float, depth: float) -> tuple[np.ndarray, np.ndarray]
     door at ``angle`` (rad); the hand points into the door."""
     hinge, _ = seen.objects.poses["hinge"]
     r = seen.objects.scalars["handle_radius"]
-    along = np.array([np.sin(angle), np.cos(angle), 0.0])
-    into = np.array([np.cos(angle), -np.sin(angle), 0.0])
-    handle = hinge + r * along
-    return handle + into * (depth - FINGERTIP_FROM_PALM_M), hand_quat(yaw=-angle)
+    # handle = hinge + r·(sin, cos, 0), then + (cos, −sin, 0)·d: the numpy products and sums
+    # element by element in Python floats (the same doubles; this runs every frame of a push).
+    s, c = float(np.sin(angle)), float(np.cos(angle))
+    hx, hy, hz = hinge.tolist()
+    d = depth - FINGERTIP_FROM_PALM_M
+    pos = np.array([hx + r * s + c * d, hy + r * c + -s * d, hz + r * 0.0 + 0.0 * d])
+    return pos, hand_quat(yaw=-angle)
 
 
 class DoorOperator(ScriptedOperator):

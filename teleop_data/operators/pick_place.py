@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from teleop_data.operators.base import RIGHT, ScriptedOperator, hand_quat
-from teleop_data.transforms import quat_to_mat
+from teleop_data.transforms import quat_to_mat, vec_norm
 
 APPROACH_BACK_M = 0.10
 LIFT_M = 0.07
@@ -63,7 +63,7 @@ class PickPlaceOperator(ScriptedOperator):
             seen = self.see()
             err = target_p - seen.objects.poses["box"][0]
             err[2] = 0.0
-            if np.linalg.norm(err) < 0.01:
+            if vec_norm(err) < 0.01:
                 break
             yield from self.move({RIGHT: (self.plan_pos[RIGHT] + err, q)}, overshoot=False)
         yield from self.move(

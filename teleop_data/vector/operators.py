@@ -48,6 +48,7 @@ BOUND_FIELDS: tuple[tuple[str, tuple[int, ...], type], ...] = (
 
 FACE_BUTTONS = frozenset({"X", "Y", "A", "B"})
 """The buttons a scripted operator's frames can carry (see ``ScriptedOperator._emit``)."""
+_NO_BUTTONS: frozenset[str] = frozenset()
 
 
 def correct(
@@ -205,12 +206,12 @@ class OperatorBatch:
     ) -> PolledFrames:
         """``ScriptedOperator.poll`` of operators ``slots`` at control times ``t`` (per slot, s)
         seeing ``scenes`` (one per slot); rows outside ``slots`` report no frame."""
-        n = len(self.ops)
-        count = np.zeros(n, dtype=np.int64)
+        n, ops = len(self.ops), self.ops
+        count = [0] * n
         events: list[list[str]] = [[] for _ in range(n)]
         due = []
         for k, tk, scene in zip(slots, t, scenes, strict=True):
-            op = self.ops[k]
+            op = ops[k]
             op.observe_scene(scene)
             if op.frame_due(tk):
                 due.append(k)
@@ -219,14 +220,17 @@ class OperatorBatch:
             self._frame(due)
             later = []
             for k in due:
-                op = self.ops[k]
+                op = ops[k]
                 count[k] += 1
-                self._press(k, op.pressed, events[k])
+                if op.pressed:
+                    self._press(k, op.pressed, events[k])
+                else:  # what _press does with nothing pressed: no edge
+                    self._buttons[k] = _NO_BUTTONS
                 op.end_frame()
                 if op.frame_due(t_of[k]):
                     later.append(k)
             due = later
-        return self._newest(count, events)
+        return self._newest(np.array(count, dtype=np.int64), events)
 
     def _frame(self, due: list[int]) -> None:
         """One frame of operators ``due``: their scripts in turn, then the visual correction and

@@ -8,6 +8,7 @@ Each reader mirrors the single-episode code it replaces (``TeleopSim.hand_poses`
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -98,23 +99,63 @@ class TaskReader:
         return aligned & inside_x & centred_y & low
 
     # ------------------------------------------------------------------ per slot
+    def scene_states(
+        self, env: G1TeleopVecEnv, slots: np.ndarray, rows: np.ndarray
+    ) -> list[SceneState]:
+        """The operators' views of ``slots`` (M,) (rows ``rows`` (M,) of this batch) now, one
+        :class:`TickScene` each: the hands and the moving object as rows of arrays gathered
+        for this tick (fresh, never written again), the object view built on first read."""
+        sc = self.scene
+        hand_pos, hand_quat = env._hand_pos[slots], env._hand_quat[slots]
+        times = env._t[slots].tolist()
+        r = rows.tolist()
+        statics = [sc.static_views[i] for i in r]
+        if self.task == "door":
+            moving: list = sc.qpos[rows, self._qadr].tolist()
+        else:
+            moving = list(zip(self._obj_pos[rows], self._obj_quat[rows], strict=True))
+        name = _MOVING[self.task]
+        return [
+            TickScene(t, p, q, statics[i], name, moving[i])
+            for i, (t, p, q) in enumerate(zip(times, hand_pos, hand_quat, strict=True))
+        ]
+
     def scene_state(self, env: G1TeleopVecEnv, slot: int, row: int) -> SceneState:
         """The operator's view of slot ``slot`` (row ``row`` of this batch) now."""
-        sc = self.scene
-        static = sc.static_views[row]
-        poses = dict(static["poses"])
-        scalars = dict(static["scalars"])
-        if self.task == "door":
-            scalars["door_angle"] = float(sc.qpos[row, self._qadr])
+        return self.scene_states(env, np.array([slot]), np.array([row]))[0]
+
+
+_MOVING = {"pick_place": "box", "bimanual_insert": "rod", "door": None}
+"""The object that moves in an episode, per task (the door: its angle, a scalar)."""
+
+
+class TickScene(SceneState):
+    """A :class:`SceneState` of one slot at one tick whose :class:`ObjectView` is built when
+    first read (most frames read only the hands): the episode's static objects plus the moving
+    one, ``moving`` = (position (3,) m, quaternion (4,)) of object ``name``, or the door angle
+    (rad) where ``name`` is None. The arrays are never written after the tick."""
+
+    def __init__(
+        self,
+        t: float,
+        hand_pos: np.ndarray,
+        hand_quat: np.ndarray,
+        static: dict,
+        name: str | None,
+        moving: tuple[np.ndarray, np.ndarray] | float,
+    ) -> None:
+        self.t, self.hand_pos, self.hand_quat = t, hand_pos, hand_quat
+        self._static, self._name, self._moving = static, name, moving
+
+    @functools.cached_property
+    def objects(self) -> ObjectView:  # type: ignore[override]
+        poses = dict(self._static["poses"])
+        scalars = dict(self._static["scalars"])
+        if self._name is None:
+            scalars["door_angle"] = self._moving
         else:
-            name = "box" if self.task == "pick_place" else "rod"
-            poses[name] = (self._obj_pos[row].copy(), self._obj_quat[row].copy())
-        return SceneState(
-            t=float(env._t[slot]),
-            hand_pos=env._hand_pos[slot].copy(),
-            hand_quat=env._hand_quat[slot].copy(),
-            objects=ObjectView(poses=poses, scalars=scalars),
-        )
+            poses[self._name] = self._moving
+        return ObjectView(poses=poses, scalars=scalars)
 
 
-__all__ = ["TaskReader"]
+__all__ = ["TaskReader", "TickScene"]

@@ -69,20 +69,19 @@ def _branches(q: np.ndarray, b0: np.ndarray, tr: np.ndarray, mm: tuple) -> None:
         q[..., i] = np.select([b0, b1, b2, b3], [c[i] for c in cand])
 
 
+# The Hamilton product's 16 terms a_i·b_j, per output component in the order the scalar
+# formula sums them, with their signs: w = a0b0 − a1b1 − a2b2 − a3b3, and so on.
+_TERMS = np.array([[0, 5, 10, 15], [1, 4, 11, 14], [2, 7, 8, 13], [3, 6, 9, 12]])
+_SIGNS = np.array([[1, -1, -1, -1], [1, 1, 1, -1], [1, -1, 1, 1], [1, 1, -1, 1]], dtype=float)
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton products ``a ⊗ b`` of (..., 4) wxyz quaternions (broadcast), term for term in
-    the order of :func:`teleop_data.transforms.quat_mul`, so bit-identical to it row by row."""
-    aw, ax, ay, az = (a[..., i] for i in range(4))
-    bw, bx, by, bz = (b[..., i] for i in range(4))
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    the order of :func:`teleop_data.transforms.quat_mul`, so bit-identical to it row by row:
+    all 16 products at once, signed (x − y is exactly x + (−y)), then summed left to right."""
+    prod = a[..., :, None] * b[..., None, :]  # (..., 4, 4): a_i·b_j
+    t = prod.reshape(*prod.shape[:-2], 16)[..., _TERMS] * _SIGNS  # (..., 4 components, 4 terms)
+    return ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]
 
 
 def norm(v: np.ndarray) -> np.ndarray:

@@ -176,3 +176,40 @@ def test_quat_slerp_is_bit_identical_to_its_numpy_form():
         b = (b if i % 3 else -b) / np.linalg.norm(b)
         t = rng.uniform(0.0, 1.0)
         np.testing.assert_array_equal(quat_slerp(a, b, t), _slerp_numpy(a, b, t))
+
+
+def _bits(x) -> bytes:
+    return np.asarray(x, dtype=float).tobytes()
+
+
+def test_vec_norm_is_bit_identical_to_linalg_norm():
+    from teleop_data.transforms import vec_norm
+
+    rng = np.random.default_rng(1)
+    for i in range(2000):
+        v = rng.normal(size=(3, 4, (2, 3))[i % 3]) * rng.choice([1e-6, 1.0, 50.0])
+        assert _bits(vec_norm(v)) == _bits(np.linalg.norm(v))
+
+
+def test_slerp_path_gives_quat_slerp_at_every_t():
+    from teleop_data.transforms import slerp_path
+
+    a, b = _random_quats(2, 4)
+    near = (a + 1e-5) / np.linalg.norm(a + 1e-5)
+    for bb in (b, -b, near):  # the arc, the short way round, the near-parallel lerp
+        path = slerp_path(a, bb)
+        for t in np.linspace(0.0, 1.0, 37):
+            assert _bits(path(t)) == _bits(_slerp_numpy(a, bb, t))
+
+
+def test_basis_axis_quat_and_float_product_match_the_array_functions():
+    """Bit for bit, signed zeros included: the hand orientations the operators build."""
+    from teleop_data.transforms import basis_axis_quat, quat_mul_floats
+
+    rng = np.random.default_rng(2)
+    angles = [0.0, -0.0, np.pi, -np.pi / 2, 5e-324, *rng.uniform(-7.0, 7.0, 500)]
+    for i, axis in enumerate(np.eye(3)):
+        for angle in angles:
+            assert _bits(basis_axis_quat(i, angle)) == _bits(axis_angle_to_quat(axis, angle))
+    for a, b in zip(_random_quats(300, 5), _random_quats(300, 6), strict=True):
+        assert _bits(quat_mul_floats(a.tolist(), b.tolist())) == _bits(quat_mul(a, b))
