@@ -248,8 +248,8 @@ class OperatorBatch:
             r["correction"][ks] = correct(
                 r["correction"][ks],
                 active[sel],
-                np.stack(planned),
-                np.stack(seen),
+                np.array(planned),  # (M, 2, 3) each: np.stack's copy, without its per-item calls
+                np.array(seen),
                 self.gain[ks],
                 self.dt[ks],
                 self.limit[ks],

@@ -182,6 +182,7 @@ class BatchScene:
         self.resistance = np.zeros(n)
         self.layouts: list[dict] = [{} for _ in range(n)]
         self.task_state: list[dict] = [{} for _ in range(n)]
+        self.goal_xy = np.zeros((n, 2))  # the episode's target (pick_place) or slot (insert), m
         self.static_views: list[dict] = [{} for _ in range(n)]
         self._profiles: list[list[ForceProfile]] = [[] for _ in range(n)]
         self.forces = np.zeros((n, 2, 3))
@@ -272,6 +273,9 @@ class BatchScene:
         self.t[r] = 0.0
         self.resistance[r] = sc.task.resistance_n()
         self.task_state[r] = _task_state(sc)
+        for name in ("target_xy", "slot_xy"):
+            if name in self.task_state[r]:
+                self.goal_xy[r] = self.task_state[r][name]
         self.static_views[r] = _static_view(sc)
         p = (
             EpisodeParams.draw(self.randomization, prng, self.h)

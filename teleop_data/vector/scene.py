@@ -83,14 +83,13 @@ class TaskReader:
         q = sc.qpos[:, self._qadr + 3 : self._qadr + 7]
         w, x, y, z = q.T
         if self.task == "pick_place":
-            target = np.stack([s["target_xy"] for s in sc.task_state])
-            in_region = np.linalg.norm(p[:, :2] - target, axis=1) <= pp.TARGET_RADIUS
+            in_region = np.linalg.norm(p[:, :2] - sc.goal_xy, axis=1) <= pp.TARGET_RADIUS
             on_table = np.abs(p[:, 2] - (pp.TABLE_TOP_Z + pp.BOX_HALF[2])) < 0.01
             upright = (1 - 2 * (x * x + y * y)) >= _COS_TILT
             v = sc.qvel[:, self._vadr : self._vadr + 3]
             at_rest = np.linalg.norm(v, axis=1) < 0.05
             return in_region & on_table & upright & at_rest & ~sc.box_touched()
-        slot = np.stack([s["slot_xy"] for s in sc.task_state])
+        slot = sc.goal_xy
         axis_y = 1 - 2 * (x * x + z * z)  # R[1, 1]: the rod's long axis is its body y
         aligned = np.abs(axis_y) >= _COS_YAW
         inside_x = np.abs(p[:, 0] - slot[:, 0]) < bi.SLOT_HALF_WIDTH
