@@ -177,6 +177,13 @@ def arm_mask(active: Tensor | np.ndarray) -> Tensor:
     return torch.cat([per_joint, per_joint], dim=-1)
 
 
+def arm_mask_numpy(active: np.ndarray) -> np.ndarray:
+    """:func:`arm_mask` in numpy: engaged flags (N, 2) bool → per-dimension mask (N, 28) bool
+    (the rollout's per-tick path, without the torch round trip)."""
+    per_joint = np.repeat(np.asarray(active, dtype=bool), N_JOINTS // 2, axis=-1)  # (N, 14)
+    return np.concatenate([per_joint, per_joint], axis=-1)
+
+
 def start_carry(policy: Any, vr: Tensor, state: Tensor) -> Any:
     """The carry that makes the plugin's step/sequence start an episode at the frame
     (``vr`` (B, 14), normalised ``state`` (B, 28)): history = that frame repeated, previous
@@ -293,6 +300,17 @@ class Actor:
         lp = self.policy.distribution(mean).log_prob(action)
         return (lp * mask).sum(-1)
 
+    @staticmethod
+    def log_prob_given_std(mean: Tensor, action: Tensor, mask: Tensor, std: Tensor) -> Tensor:
+        """:meth:`log_prob` with the std (28,) given (``policy.std``, fixed over a rollout):
+        the plugin's Gaussian written out in the operations of ``torch.distributions.Normal``
+        (the same values) without building the distribution and validating its arguments,
+        which costs more than the arithmetic at rollout batch sizes. (…, 28) → (…,)."""
+        scale = std.expand_as(mean)
+        var = scale**2
+        lp = -((action - mean) ** 2) / (2 * var) - scale.log() - math.log(math.sqrt(2 * math.pi))
+        return (lp * mask).sum(-1)
+
     def entropy(self, mask: Tensor) -> Tensor:
         """Σ over the engaged dims of the Gaussian entropy (…,)."""
         ent = 0.5 + 0.5 * math.log(2 * math.pi) + self.policy.log_std
@@ -375,16 +393,23 @@ class Critic(nn.Module):
 def critic_observation(
     obs: dict[str, np.ndarray], info: dict[str, np.ndarray], norm: Normaliser
 ) -> np.ndarray:
-    """Batched obs and info (N, ·) → critic input (N, 100) float32 (state normalised as the
-    actor's)."""
-    parts = []
+    """Batched obs and info (N, ·) → critic input (N, CRITIC_DIM) float32 (state normalised as
+    the actor's; α NaN where an episode runs no α → 0)."""
+    n = len(obs[OBS_STATE])
+    out = np.empty((n, CRITIC_DIM), np.float32)
+    write_critic_observation(out, obs, info, norm.state(obs[OBS_STATE]))
+    return np.nan_to_num(out, nan=0.0, copy=False)
+
+
+def write_critic_observation(
+    out: np.ndarray, obs: dict[str, np.ndarray], info: dict[str, np.ndarray], state: np.ndarray
+) -> None:
+    """Write the critic input of batched obs and info into ``out`` (N, CRITIC_DIM) float32,
+    given the normalised ``state`` (N, 28) the actor saw. NaNs are kept (α is NaN where an
+    episode runs no α): :func:`critic_observation` replaces them with 0, a rollout buffer does
+    it once for all its ticks (``np.nan_to_num`` is elementwise: the same values)."""
+    n, col = out.shape[0], 0
     for key, width in CRITIC_FEATURES:
-        if key == OBS_STATE:
-            v = norm.state(obs[key])
-        elif key in obs:
-            v = obs[key]
-        else:
-            v = info[key]
-        v = np.asarray(v, dtype=np.float32).reshape(v.shape[0], width)
-        parts.append(np.nan_to_num(v, nan=0.0))  # α is NaN where an episode runs no α
-    return np.concatenate(parts, axis=1)
+        v = state if key == OBS_STATE else obs[key] if key in obs else info[key]
+        out[:, col : col + width] = np.reshape(v, (n, width))  # cast to float32 on write
+        col += width

@@ -19,6 +19,8 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,12 +31,13 @@ from finetune import curriculum as cur
 from finetune.actor_critic import (
     Actor,
     Normaliser,
-    arm_mask,
+    arm_mask_numpy,
     carry_set_rows,
     carry_to_numpy,
     critic_observation,
     load_pretrained,
     start_carry,
+    write_critic_observation,
 )
 from finetune.config import CurriculumConfig
 from finetune.envs import make_vec_env
@@ -69,6 +72,9 @@ class WorkerSpec:
     """Threads of each task's ``mujoco.batch``."""
     need_bc: bool = True
     """Run the frozen BC policy alongside (imitation reward, BC pull); off when both are 0."""
+    overlap_bc: bool = False
+    """Step the frozen BC policy in a helper thread while the env steps (the same values; pays
+    where a core is idle during the env's single-threaded part)."""
     verbose: bool = False
     """Keep the safety layer's per-tick warnings (held ticks, e.g. before the operator's first
     controller frame): noise over thousands of episodes, so off by default as in evaluate."""
@@ -110,6 +116,13 @@ class RolloutWorker:
             bc, _, _ = load_pretrained(spec.policy_dir)
             bc.eval()
             self.bc = Actor(bc, self.norm)
+        # Same folder, same config: the context input (no weights) is the actor's.
+        self._bc_own_context = self.bc is not None and bc.config != policy.config
+        self._pool = None
+        if spec.overlap_bc and self.bc is not None:
+            self._pool = ThreadPoolExecutor(
+                1, initializer=torch.set_num_threads, initargs=(spec.torch_threads,)
+            )
         n = spec.num_envs
         slot_tasks = [spec.tasks[(spec.first_slot + k) % len(spec.tasks)] for k in range(n)]
         if env is None:
@@ -168,6 +181,7 @@ class RolloutWorker:
             spec.sequence_length,
             self.actor.policy.context_dim,
         )
+        self._std = self.actor.policy.std  # (28,) constant over the call
         for t in range(spec.steps_per_env):
             self._tick(t, buf, gen, req.progress)
         last = critic_observation(self._obs, self._info, self.norm)
@@ -179,23 +193,23 @@ class RolloutWorker:
             buf.carries.append(carry_to_numpy(self.carry))
         vr, st, obs_task, hand = self._inputs(obs)
         task = self.actor.context(obs_task, vr, hand)  # stored: the update's sequence input
-        prev = self.carry.last_action.clone()
+        prev = self.carry.last_action  # a tensor of the previous step, never written in place
         mean, carry = self.actor.step(vr, st, task, self.carry)
-        if self.bc is not None:
-            bc_ctx = self.bc.context(obs_task, vr, hand)
-            bc_mean, bc_carry = self.bc.step(vr, st, bc_ctx, self.bc_carry)
-        else:
-            bc_mean, bc_carry = mean, None
         active = np.asarray(info["active"], dtype=bool)
-        mask = arm_mask(torch.from_numpy(active))
+        mask_np = arm_mask_numpy(active)
+        bc_result = self._bc_start(vr, st, task, obs_task, hand, mean)
+        mask = torch.from_numpy(mask_np)
         noise = torch.randn(mean.shape, generator=gen)
-        action = torch.where(mask, mean + self.actor.policy.std * noise, mean)
-        log_prob = self.actor.log_prob(mean, action, mask.float())
-        phys = self.norm.action_to_physical(action.numpy())
-        arm_active = np.repeat(active, 7, axis=1)  # (N, 14) joint-target dims
+        action = torch.where(mask, mean + self._std * noise, mean)
+        maskf = torch.from_numpy(mask_np.astype(np.float32))
+        log_prob = self.actor.log_prob_given_std(mean, action, maskf, self._std)
+        action_np = action.numpy()
+        phys = self.norm.action_to_physical(action_np)
+        arm_active = mask_np[:, :14]  # (N, 14) joint-target dims
         phys[:, :14] = np.where(arm_active, phys[:, :14], self.hold)
         self.hold = phys[:, :14].copy()
         nobs, _, term, trunc, ninfo = self.env.step(phys.astype(np.float64))
+        bc_mean, bc_carry = bc_result()
         done = term | trunc
         after = _merge_final(ninfo, done)
         reward, terms = compute_rewards(
@@ -203,21 +217,23 @@ class RolloutWorker:
             self.rstate,
             info,
             after,
-            action.numpy(),
+            action_np,
             bc_mean.numpy(),
-            mask.numpy(),
+            mask_np,
         )
-        final_cobs = np.zeros((len(done), buf.critic_obs.shape[-1]), np.float32)
+        write_critic_observation(buf.critic_obs[t], obs, info, st.numpy())
         if done.any():
-            fo = {k: v for k, v in ninfo["final_obs"].items()}
-            final_cobs = critic_observation(fo, after, self.norm)
+            fo = ninfo["final_obs"]
+            write_critic_observation(
+                buf.final_critic_obs[t], fo, after, self.norm.state(fo[OBS_STATE])
+            )
         buf.store(
             t,
             vr=vr.numpy(),
             state=st.numpy(),
             task=task.numpy(),
             prev_action=prev.numpy(),
-            action=action.numpy(),
+            action=action_np,
             mean=mean.numpy(),
             log_prob=log_prob.numpy(),
             active=active,
@@ -226,24 +242,61 @@ class RolloutWorker:
             terminated=term,
             truncated=trunc,
             episode_start=self.next_start,
-            critic_obs=critic_observation(obs, info, self.norm),
-            final_critic_obs=final_cobs,
             terms=terms,
         )
         self._acc.add(reward, terms, active)
         self.carry, self.bc_carry = carry, bc_carry
         if done.any():
-            rows = np.flatnonzero(done)
-            for k in rows:
-                ep = self._acc.pop(int(k), after, TASKS)
-                buf.episodes.append(ep)
-                self.levels[k] = cur.update_level(
-                    self.spec.curriculum, self.levels[k], ep["tracking_position_m"], progress
-                )
-            self.env.set_alpha(self.levels)
-            self._restart_rows(rows, nobs, ninfo)
+            self._end_episodes(np.flatnonzero(done), buf, after, nobs, ninfo, progress)
         self.next_start = done.copy()
         self._obs, self._info = nobs, ninfo
+
+    def _bc_start(self, *inputs: Any) -> Callable[[], tuple[torch.Tensor, Any]]:
+        """Start :meth:`_bc_step` on ``inputs`` (in the helper thread with ``overlap_bc``, else
+        now); the returned callable gives its result."""
+        if self._pool is None:
+            result = self._bc_step(*inputs)
+            return lambda: result
+        return self._pool.submit(self._bc_step, *inputs).result
+
+    @torch.no_grad()
+    def _bc_step(
+        self,
+        vr: torch.Tensor,
+        st: torch.Tensor,
+        task: torch.Tensor,
+        obs_task: torch.Tensor,
+        hand: torch.Tensor,
+        mean: torch.Tensor,
+    ) -> tuple[torch.Tensor, Any]:
+        """The frozen BC policy's mean (N, 28) and next carry on the tick's inputs (without a
+        BC policy: the actor's ``mean`` and no carry). Both policies come from the same folder,
+        so they share the context input ``task`` (a function of the config and the
+        observation only: no weights)."""
+        if self.bc is None:
+            return mean, None
+        if self._bc_own_context:
+            task = self.bc.context(obs_task, vr, hand)
+        return self.bc.step(vr, st, task, self.bc_carry)
+
+    def _end_episodes(
+        self,
+        rows: np.ndarray,
+        buf: _Buffer,
+        after: dict[str, np.ndarray],
+        nobs: dict[str, np.ndarray],
+        ninfo: dict[str, np.ndarray],
+        progress: float,
+    ) -> None:
+        """Log the episodes that ended in ``rows``, update their slots' levels, restart them."""
+        for k in rows:
+            ep = self._acc.pop(int(k), after, TASKS)
+            buf.episodes.append(ep)
+            self.levels[k] = cur.update_level(
+                self.spec.curriculum, self.levels[k], ep["tracking_position_m"], progress
+            )
+        self.env.set_alpha(self.levels)
+        self._restart_rows(rows, nobs, ninfo)
 
     def _restart_rows(self, rows: np.ndarray, nobs: dict, ninfo: dict) -> None:
         """Fresh carries, holds and reward memory for the slots whose episode just began."""
@@ -255,6 +308,8 @@ class RolloutWorker:
         self.rstate.reset_rows(rows, ninfo["qd"])
 
     def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
         self.env.close()
 
 
@@ -341,7 +396,8 @@ class _Buffer:
             "critic_obs": np.zeros((t_len, n, CRITIC_DIM), f32),
             "final_critic_obs": np.zeros((t_len, n, CRITIC_DIM), f32),
         }
-        self.critic_obs = self.a["critic_obs"]
+        self.critic_obs = self.a["critic_obs"]  # written in place per tick (NaNs kept)
+        self.final_critic_obs = self.a["final_critic_obs"]  # zero where no episode ended
         self.terms = {k: np.zeros((t_len, n)) for k in TERMS}
         self.carries: list[dict[str, np.ndarray]] = []
         self.episodes: list[dict] = []
@@ -353,6 +409,8 @@ class _Buffer:
             self.terms[k][t] = v
 
     def finish(self, last_critic_obs: np.ndarray, levels: np.ndarray) -> Trajectories:
+        for x in (self.critic_obs, self.final_critic_obs):  # α NaN → 0, once for all ticks
+            np.nan_to_num(x, nan=0.0, copy=False)
         carries = {k: np.stack([c[k] for c in self.carries]) for k in self.carries[0]}
         return Trajectories(
             **self.a,

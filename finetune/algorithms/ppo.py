@@ -118,8 +118,12 @@ class PPO:
         self.cfg, self.acfg, self.ccfg = ppo, actor_cfg, critic_cfg
         self.actor_lr = actor_cfg.lr
         self.actor_params = actor.set_trainable(actor_cfg.trainable)
-        self.actor_opt = torch.optim.Adam(self.actor_params, lr=max(actor_cfg.lr, 1e-12))
-        self.critic_opt = torch.optim.Adam(critic.net.parameters(), lr=critic_cfg.lr)
+        # foreach: one call per step for all tensors instead of a Python loop over them (the
+        # same elementwise arithmetic, the same values; CPU's default is the loop)
+        self.actor_opt = torch.optim.Adam(
+            self.actor_params, lr=max(actor_cfg.lr, 1e-12), foreach=True
+        )
+        self.critic_opt = torch.optim.Adam(critic.net.parameters(), lr=critic_cfg.lr, foreach=True)
 
     def state_dict(self) -> dict:
         return {
@@ -131,6 +135,9 @@ class PPO:
     def load_state_dict(self, d: dict) -> None:
         self.actor_opt.load_state_dict(d["actor_opt"])
         self.critic_opt.load_state_dict(d["critic_opt"])
+        for opt in (self.actor_opt, self.critic_opt):  # states saved before foreach was set
+            for group in opt.param_groups:
+                group["foreach"] = True
         self.actor_lr = float(d["actor_lr"])
 
     def update(
