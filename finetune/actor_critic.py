@@ -57,7 +57,7 @@ CRITIC_FEATURES: tuple[tuple[str, int], ...] = (
     ("alpha", 1),
     ("time_left_s", 1),
 )
-"""The critic's inputs in order, with widths (100 in all)."""
+"""The critic's inputs in order, with widths (101 in all: :data:`CRITIC_DIM`)."""
 CRITIC_DIM = sum(w for _, w in CRITIC_FEATURES)
 ACTOR_VISIBLE: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK)
 """The critic inputs the actor also sees; a critic without privileged inputs sees only these."""
@@ -356,7 +356,7 @@ class RunningNorm(nn.Module):
 
 
 class Critic(nn.Module):
-    """V(s) over :data:`CRITIC_FEATURES` (…, 100) → (…,): input normaliser → MLP (ELU,
+    """V(s) over :data:`CRITIC_FEATURES` (…, 101) → (…,): input normaliser → MLP (ELU,
     LayerNorm after the first layer) → linear, predicting the return in units of a running
     return normaliser (``ret_norm``: the value is prediction × std + mean, so the regression
     target has unit scale whatever the reward weights)."""
