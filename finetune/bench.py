@@ -74,7 +74,7 @@ def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, A
         out=str(policy.parent / "run"),
         steps=10**9,
         env=EnvConfig(kind=args.env, num_envs=args.num_envs, randomization=True),
-        rollout=RolloutConfig(steps_per_env=args.steps_per_env),
+        rollout=RolloutConfig(steps_per_env=args.steps_per_env, overlap_bc=args.overlap_bc),
         ppo=PPOConfig(
             epochs=args.epochs, minibatches=args.minibatches, sequence_length=args.sequence_length
         ),
@@ -155,7 +155,7 @@ def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
             out=str(policy.parent / "run"),
             steps=10**9,
             env=EnvConfig(kind=args.env, num_envs=args.num_envs),
-            rollout=RolloutConfig(steps_per_env=args.steps_per_env),
+            rollout=RolloutConfig(steps_per_env=args.steps_per_env, overlap_bc=args.overlap_bc),
             ppo=PPOConfig(sequence_length=seq),
         )
         learner = Learner(cfg, policy)
@@ -235,6 +235,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grid-minibatches", type=int, nargs="+", default=[2, 8])
     p.add_argument("--grid-sequence-lengths", type=int, nargs="+", default=[16, 64])
     p.add_argument("--no-grid", action="store_true")
+    p.add_argument(
+        "--overlap-bc", action="store_true", help="RolloutConfig.overlap_bc in the end-to-end run"
+    )
     p.add_argument("--json", type=Path, help="also write the results here")
     args = p.parse_args(argv)
     torch.set_num_threads(1)

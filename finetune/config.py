@@ -118,12 +118,20 @@ class RolloutConfig:
     """``process`` (multiprocessing, spawn) or ``ray`` (Ray actors; ``pip install .[ray]``)."""
     seed: int = 0
     """Base seed: slot k's first episode uses seed + k; action noise per iteration from it."""
+    overlap_bc: bool = False
+    """Step the frozen BC policy in a helper thread while the env steps (same values, tested;
+    whether it is faster on a given machine is measured with ``python -m finetune.bench
+    --overlap-bc``, docs/benchmarks.md)."""
 
     def __post_init__(self) -> None:
         _positive_int("RolloutConfig", "steps_per_env", self.steps_per_env, 2)
         _positive_int("RolloutConfig", "workers", self.workers)
         _choice("RolloutConfig", "backend", self.backend, BACKENDS)
         _positive_int("RolloutConfig", "seed", self.seed, 0)
+        if not isinstance(self.overlap_bc, bool):
+            raise ValueError(
+                f"RolloutConfig.overlap_bc must be true or false, got {self.overlap_bc!r}"
+            )
 
 
 @dataclass

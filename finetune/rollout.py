@@ -580,6 +580,7 @@ def config_worker_specs(cfg: Any, policy_dir: str, workers: int, **extra: Any) -
         sequence_length=cfg.ppo.sequence_length,
         std_q_rad=cfg.actor.std_q_rad,
         std_tau_nm=cfg.actor.std_tau_nm,
+        overlap_bc=cfg.rollout.overlap_bc,
         **extra,
     )
 

@@ -28,6 +28,8 @@ from teleop_data.contract import TASKS
         (EnvConfig, {"physics_threads": 0}, "EnvConfig.physics_threads"),
         (RolloutConfig, {"backend": "mpi"}, "RolloutConfig.backend.*process, ray"),
         (RolloutConfig, {"steps_per_env": 1}, "RolloutConfig.steps_per_env"),
+        (RolloutConfig, {"overlap_bc": "yes"}, "RolloutConfig.overlap_bc"),
+        (ActorConfig, {"trainable": "lstm"}, "ActorConfig.trainable.*all, head, last_layer"),
         (ActorConfig, {"lr": 1.0}, "ActorConfig.lr"),
         (ActorConfig, {"kl_stop": 0.001}, "ActorConfig.kl_stop"),
         (ActorConfig, {"std_q_rad": -0.1}, "ActorConfig.std_q_rad"),
@@ -93,3 +95,14 @@ def test_default_std_is_picked_by_the_policy_action_mode(tmp_path, mode) -> None
     np.testing.assert_allclose(std[:14], cfg.actor.std_q_rad, rtol=1e-5)
     np.testing.assert_allclose(std[14:], cfg.actor.std_tau_nm, rtol=1e-5)
     assert FinetuneConfig.from_dict(cfg.to_dict()).actor.std_q_rad == cfg.actor.std_q_rad
+
+
+def test_overlap_bc_reaches_the_worker_specs() -> None:
+    from finetune.config import FinetuneConfig
+    from finetune.rollout import config_worker_specs
+
+    cfg = FinetuneConfig(policy="p", out="o")
+    cfg.actor.std_q_rad = 0.02
+    assert [s.overlap_bc for s in config_worker_specs(cfg, "p", 2)] == [False, False]
+    cfg.rollout.overlap_bc = True
+    assert [s.overlap_bc for s in config_worker_specs(cfg, "p", 2)] == [True, True]
