@@ -18,24 +18,10 @@ import mujoco
 import numpy as np
 
 from teleop_data.schemas import FRAME_TORSO, FRAME_WORLD
+from teleop_data.vector.spatial import quat_mul
 
 
 # ----------------------------------------------------------------------------- batch math
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of wxyz quaternions, broadcast over leading axes."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` (…, 3) by unit wxyz quaternions ``q`` (…, 4)."""
     q = np.asarray(q, dtype=float)
@@ -57,8 +43,11 @@ def to_world(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Torso-frame positions (…, 3) and quaternions (…, 4) → world frame."""
     p = torso_pos + quat_rotate(torso_quat, pos)
-    q = None if quat is None else quat_mul(np.broadcast_to(torso_quat, np.shape(quat)), quat)
-    return p, q
+    if quat is None:
+        return p, None
+    quat = np.asarray(quat, dtype=float)
+    torso = np.broadcast_to(np.asarray(torso_quat, dtype=float), quat.shape)
+    return p, quat_mul(torso, quat)
 
 
 # ----------------------------------------------------------------------------- poses

@@ -168,20 +168,18 @@ def _affine(step: Any, key: str, kind: str) -> tuple[np.ndarray, np.ndarray, np.
 
 
 # ---------------------------------------------------------------------------- masks, carries
-def arm_mask(active: Tensor | np.ndarray) -> Tensor:
-    """Per-arm engaged flags (…, 2) → per-dimension mask (…, 28): left arm = joint targets
-    0–6 and torques 14–20, right arm = 7–13 and 21–27."""
-    a = torch.as_tensor(np.asarray(active) if isinstance(active, np.ndarray) else active)
-    a = a.bool()
-    per_joint = a.repeat_interleave(7, dim=-1)  # (…, 14)
-    return torch.cat([per_joint, per_joint], dim=-1)
-
-
 def arm_mask_numpy(active: np.ndarray) -> np.ndarray:
-    """:func:`arm_mask` in numpy: engaged flags (N, 2) bool → per-dimension mask (N, 28) bool
-    (the rollout's per-tick path, without the torch round trip)."""
-    per_joint = np.repeat(np.asarray(active, dtype=bool), N_JOINTS // 2, axis=-1)  # (N, 14)
+    """Per-arm engaged flags (…, 2) → per-dimension mask (…, 28) bool: left arm = joint targets
+    0–6 and torques 14–20, right arm = 7–13 and 21–27."""
+    per_joint = np.repeat(np.asarray(active, dtype=bool), N_JOINTS // 2, axis=-1)  # (…, 14)
     return np.concatenate([per_joint, per_joint], axis=-1)
+
+
+def arm_mask(active: Tensor | np.ndarray) -> Tensor:
+    """:func:`arm_mask_numpy` as a bool tensor (CPU)."""
+    if isinstance(active, Tensor):
+        active = active.detach().cpu().numpy()
+    return torch.from_numpy(arm_mask_numpy(active))
 
 
 def start_carry(policy: Any, vr: Tensor, state: Tensor) -> Any:

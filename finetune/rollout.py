@@ -201,7 +201,7 @@ class RolloutWorker:
         mask = torch.from_numpy(mask_np)
         noise = torch.randn(mean.shape, generator=gen)
         action = torch.where(mask, mean + self._std * noise, mean)
-        maskf = torch.from_numpy(mask_np.astype(np.float32))
+        maskf = mask.float()
         log_prob = self.actor.log_prob_given_std(mean, action, maskf, self._std)
         action_np = action.numpy()
         phys = self.norm.action_to_physical(action_np)

@@ -76,7 +76,8 @@ _SIGNS = np.array([[1, -1, -1, -1], [1, 1, 1, -1], [1, -1, 1, 1], [1, 1, -1, 1]]
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products ``a ⊗ b`` of (..., 4) wxyz quaternions (broadcast), term for term in
+    """Hamilton products ``a ⊗ b`` of (..., 4) float wxyz quaternions (broadcast; the one
+    batched product: the env's inputs and ``conversions.kinematics``), term for term in
     the order of :func:`teleop_data.transforms.quat_mul`, so bit-identical to it row by row:
     all 16 products at once, signed (x − y is exactly x + (−y)), then summed left to right."""
     prod = a[..., :, None] * b[..., None, :]  # (..., 4, 4): a_i·b_j

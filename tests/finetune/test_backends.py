@@ -9,8 +9,8 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+from helpers import standin_spec_fields
 
-from finetune.config import CurriculumConfig, RewardConfig
 from finetune.rollout import (
     ProcessBackend,
     RayBackend,
@@ -24,20 +24,11 @@ HAVE_RAY = importlib.util.find_spec("ray") is not None
 
 
 def specs(policy_dir):
-    return worker_specs(
-        2,
-        1,
-        policy_dir=str(policy_dir),
-        env_kind="standin",
-        tasks=("door", "pick_place"),
-        randomization=False,
-        reward_weights=vars(RewardConfig()),
-        curriculum=CurriculumConfig(),
-        steps_per_env=12,
-        sequence_length=5,
-        std_q_rad=0.02,
-        std_tau_nm=0.5,
+    kw = standin_spec_fields(
+        policy_dir, tasks=("door", "pick_place"), steps_per_env=12, sequence_length=5
     )
+    del kw["first_slot"]  # worker_specs sets it per worker
+    return worker_specs(2, 1, **kw)
 
 
 def assert_same(a: Trajectories, b: Trajectories) -> None:

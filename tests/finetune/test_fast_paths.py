@@ -9,7 +9,7 @@ import copy
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv
+from helpers import FakeVecEnv, standin_spec
 from test_backends import assert_same
 
 from finetune.actor_critic import (
@@ -24,33 +24,26 @@ from finetune.actor_critic import (
     load_pretrained,
 )
 from finetune.algorithms.ppo import PPO
-from finetune.config import ActorConfig, CriticConfig, CurriculumConfig, PPOConfig, RewardConfig
+from finetune.config import ActorConfig, CriticConfig, PPOConfig
 from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
 from finetune.storage.rollout_storage import build_sequences
 from teleop_data.contract import OBS_STATE
 
 
 def spec(policy_dir, n: int = 3, overlap_bc: bool = False) -> WorkerSpec:
-    return WorkerSpec(
-        policy_dir=str(policy_dir),
-        env_kind="standin",
-        tasks=("pick_place",),
-        first_slot=0,
-        num_envs=n,
-        randomization=False,
-        reward_weights=vars(RewardConfig()),
-        curriculum=CurriculumConfig(),
-        steps_per_env=17,
-        sequence_length=5,
-        std_q_rad=0.02,
-        std_tau_nm=0.5,
-        overlap_bc=overlap_bc,
+    return standin_spec(
+        policy_dir, num_envs=n, steps_per_env=17, sequence_length=5, overlap_bc=overlap_bc
     )
 
 
-def test_arm_mask_numpy_equals_arm_mask() -> None:
+def test_arm_mask_puts_each_arm_on_its_joint_and_torque_dims() -> None:
     active = np.random.default_rng(0).random((9, 2)) < 0.5
-    np.testing.assert_array_equal(arm_mask_numpy(active), arm_mask(torch.from_numpy(active)))
+    m = arm_mask_numpy(active)
+    assert m.shape == (9, 28) and m.dtype == bool
+    for arm, (q, tau) in enumerate(((slice(0, 7), slice(14, 21)), (slice(7, 14), slice(21, 28)))):
+        for dims in (q, tau):
+            np.testing.assert_array_equal(m[:, dims], np.repeat(active[:, arm : arm + 1], 7, 1))
+    np.testing.assert_array_equal(arm_mask(torch.from_numpy(active)).numpy(), m)
 
 
 def test_log_prob_given_std_equals_log_prob(tiny_policy) -> None:

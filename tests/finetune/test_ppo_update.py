@@ -6,30 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv
+from helpers import FakeVecEnv, standin_spec
 
 from finetune.actor_critic import Critic
 from finetune.algorithms.ppo import PPO
-from finetune.config import ActorConfig, CriticConfig, CurriculumConfig, PPOConfig, RewardConfig
-from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
+from finetune.config import ActorConfig, CriticConfig, PPOConfig
+from finetune.rollout import RolloutRequest, RolloutWorker
 from finetune.storage.rollout_storage import build_sequences
 
 
 def rollout(policy_dir):
-    spec = WorkerSpec(
-        policy_dir=str(policy_dir),
-        env_kind="standin",
-        tasks=("pick_place",),
-        first_slot=0,
-        num_envs=4,
-        randomization=False,
-        reward_weights=vars(RewardConfig()),
-        curriculum=CurriculumConfig(),
-        steps_per_env=24,
-        sequence_length=8,
-        std_q_rad=0.02,
-        std_tau_nm=0.5,
-    )
+    spec = standin_spec(policy_dir, num_envs=4, steps_per_env=24, sequence_length=8)
     w = RolloutWorker(spec, env=FakeVecEnv(4))
     return w, w.collect(RolloutRequest(None, np.zeros(4), 0.5, noise_seed=0, reset_seed=0))
 

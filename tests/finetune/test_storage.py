@@ -9,9 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv, make_tiny_policy_folder
+from helpers import FakeVecEnv, make_tiny_policy_folder, standin_spec
 
-from finetune.config import CurriculumConfig, RewardConfig
 from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
 from finetune.storage.rollout_storage import build_sequences, pad, split_segments, unpad
 
@@ -42,20 +41,20 @@ def test_segments_by_hand() -> None:
 
 
 def spec(policy_dir, n: int, seq: int) -> WorkerSpec:
-    return WorkerSpec(
-        policy_dir=str(policy_dir),
-        env_kind="standin",
-        tasks=("pick_place",),
-        first_slot=0,
-        num_envs=n,
-        randomization=False,
-        reward_weights=vars(RewardConfig()),
-        curriculum=CurriculumConfig(),
-        steps_per_env=29,
-        sequence_length=seq,
-        std_q_rad=0.02,
-        std_tau_nm=0.5,
-    )
+    return standin_spec(policy_dir, num_envs=n, steps_per_env=29, sequence_length=seq)
+
+
+def assert_carries_reproduce_means(w: RolloutWorker, tr) -> None:
+    """One sequence_mean call per stored sequence, from its stored carry, gives the rollout's
+    means (1e-5) and log-probabilities (1e-4) on every valid tick."""
+    zeros = np.zeros(tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, zeros, zeros, zeros)
+    with torch.no_grad():
+        mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
+    v = b.valid
+    torch.testing.assert_close(mean[v], b.old_mean[v], atol=1e-5, rtol=0)
+    lp = w.actor.log_prob(mean, b.action, b.mask)
+    torch.testing.assert_close(lp[v], b.old_log_prob[v], atol=1e-4, rtol=1e-5)
 
 
 @pytest.mark.parametrize("seq", [4, 7])
@@ -67,14 +66,7 @@ def test_stored_carries_reproduce_the_rollout_means(tiny_policy, seq: int) -> No
     for tr in (traj, traj2):
         assert tr.episode_start.sum() > n  # episodes ended inside the rollout
         assert tr.terminated.any() and tr.truncated.any()
-        zeros = np.zeros(tr.reward.shape)
-        b = build_sequences(tr, w.actor.policy, zeros, zeros, zeros)
-        with torch.no_grad():
-            mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
-        v = b.valid
-        torch.testing.assert_close(mean[v], b.old_mean[v], atol=1e-5, rtol=0)
-        lp = w.actor.log_prob(mean, b.action, b.mask)
-        torch.testing.assert_close(lp[v], b.old_log_prob[v], atol=1e-4, rtol=1e-5)
+        assert_carries_reproduce_means(w, tr)
         # previous-action input: 0 at episode starts, the previous mean inside an episode (or
         # always 0 when the policy leaves the previous action out of its inputs)
         np.testing.assert_array_equal(tr.prev_action[tr.episode_start], 0.0)
@@ -127,11 +119,4 @@ def test_an_mlp_core_actor_reproduces_the_rollout_means(tiny_mlp_policy) -> None
     hidden = w.actor.policy.config.lstm_hidden
     assert tr.carries["h"].shape == (-(-29 // seq), 1, n, hidden)
     assert not tr.carries["h"].any() and not tr.carries["c"].any()
-    zeros = np.zeros(tr.reward.shape)
-    b = build_sequences(tr, w.actor.policy, zeros, zeros, zeros)
-    with torch.no_grad():
-        mean = w.actor.sequence_mean(b.vr, b.state, b.task, b.prev_action, b.carry)
-    v = b.valid
-    torch.testing.assert_close(mean[v], b.old_mean[v], atol=1e-5, rtol=0)
-    lp = w.actor.log_prob(mean, b.action, b.mask)
-    torch.testing.assert_close(lp[v], b.old_log_prob[v], atol=1e-4, rtol=1e-5)
+    assert_carries_reproduce_means(w, tr)
