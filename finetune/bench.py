@@ -64,8 +64,16 @@ def make_policy(folder: Path, size: str) -> Path:
     return folder
 
 
-def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, Any]:
-    """Iterations of the real learner loop (critic warm-up off: actor and critic update)."""
+def end_to_end(
+    policy: Path,
+    size: str,
+    args: argparse.Namespace,
+    torch_threads: int | None = None,
+    update_threads: int | None = None,
+) -> dict[str, Any]:
+    """Iterations of the real learner loop (critic warm-up off: actor and critic update);
+    ``torch_threads`` / ``update_threads``: those of :class:`FinetuneConfig` (None: its
+    defaults)."""
     from finetune.rollout import config_worker_specs, make_backend
     from finetune.train import Learner, run_iteration
 
@@ -78,13 +86,16 @@ def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, A
         ppo=PPOConfig(
             epochs=args.epochs, minibatches=args.minibatches, sequence_length=args.sequence_length
         ),
+        update_threads=update_threads,
+        torch_threads=torch_threads,
     )
     cfg.critic.warmup_max_iterations = 0
-    learner = Learner(cfg, policy)
+    learner = Learner(cfg, policy)  # resolves the thread counts
+    torch.set_num_threads(cfg.torch_threads)
     learner.warmup_done = True
     backend = make_backend(
         "process",
-        config_worker_specs(cfg, str(policy), 1),
+        config_worker_specs(cfg, str(policy), 1, torch_threads=cfg.torch_threads),
     )
     recs = []
     try:
@@ -101,12 +112,27 @@ def end_to_end(policy: Path, size: str, args: argparse.Namespace) -> dict[str, A
     n = cfg.steps_per_iteration
     return {
         "size": size,
+        "torch_threads": cfg.torch_threads,
+        "update_threads": cfg.update_threads,
         "parameters": sum(p.numel() for p in learner.actor.parameters()),
         "steps_per_iteration": n,
         **med,
         **split,
         "update_frames_per_s": n * args.epochs / med["update_s"],
     }
+
+
+def threads_arg(text: str) -> tuple[int | None, int | None]:
+    """``T/U`` (two positive integers) or ``auto`` → (torch_threads, update_threads)."""
+    if text == "auto":
+        return None, None
+    t, sep, u = text.partition("/")
+    if sep and t.isdigit() and u.isdigit() and int(t) > 0 and int(u) > 0:
+        return int(t), int(u)
+    raise argparse.ArgumentTypeError(
+        f"--threads takes T/U (torch and update threads, positive integers, e.g. 1/2) or "
+        f"auto, got {text!r}"
+    )
 
 
 def rollout_split(worker: Any, ticks: int) -> dict[str, float]:
@@ -148,6 +174,7 @@ def update_grid(policy: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
     from finetune.storage.rollout_storage import build_sequences
     from finetune.train import Learner
 
+    torch.set_num_threads(1)  # the grid's setting (docs/benchmarks.md)
     rows = []
     for seq in args.grid_sequence_lengths:
         cfg = FinetuneConfig(
@@ -238,16 +265,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--overlap-bc", action="store_true", help="RolloutConfig.overlap_bc in the end-to-end run"
     )
+    p.add_argument(
+        "--threads",
+        type=threads_arg,
+        nargs="+",
+        default=[(None, None)],
+        metavar="T/U|auto",
+        help="FinetuneConfig.torch_threads / update_threads of the end-to-end run, e.g. 1/1; "
+        "auto: the config's defaults (the cores available); several: one run each, in turn, "
+        "per size (default auto)",
+    )
     p.add_argument("--json", type=Path, help="also write the results here")
     args = p.parse_args(argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # the policies' set-up; each run sets its own counts
     env = resolve_env_kind(args.env)
     out: dict[str, Any] = {"env": env, "end_to_end": [], "grid": []}
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes:
             pol = make_policy(Path(tmp) / size / "pretrained_model", size)
-            out["end_to_end"].append(end_to_end(pol, size, args))
-            print(json.dumps(out["end_to_end"][-1]), flush=True)
+            for threads in args.threads:
+                out["end_to_end"].append(end_to_end(pol, size, args, *threads))
+                print(json.dumps(out["end_to_end"][-1]), flush=True)
         if not args.no_grid:
             pol = Path(tmp) / args.grid_size / "pretrained_model"
             if not pol.is_dir():
@@ -255,13 +293,16 @@ def main(argv: list[str] | None = None) -> int:
             out["grid"] = update_grid(pol, args)
     print(f"\nenv: {env}, {args.num_envs} slots × {args.steps_per_env} ticks per iteration\n")
     print(
-        "| size | parameters | steps/iteration | rollout s | update s | end-to-end steps/s "
-        "| rollout steps/s | env-only steps/s | actor+BC-only steps/s | update frames/s |"
+        "| size | torch / update threads | parameters | steps/iteration | rollout s | update s "
+        "| end-to-end steps/s | rollout steps/s | env-only steps/s | actor+BC-only steps/s "
+        "| update frames/s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in out["end_to_end"]:
         print(
-            f"| {r['size']} | {r['parameters']:,} | {r['steps_per_iteration']} | "
+            f"| {r['size']} | {r['torch_threads']} / {r['update_threads']} | "
+            f"{r['parameters']:,} | "
+            f"{r['steps_per_iteration']} | "
             f"{r['rollout_s']:.2f} | {r['update_s']:.2f} | {r['steps_per_s']:.0f} | "
             f"{r['rollout_steps_per_s']:.0f} | {r['env_only_steps_per_s']:.0f} | "
             f"{r['policy_only_steps_per_s']:.0f} | {r['update_frames_per_s']:.0f} |"

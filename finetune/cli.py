@@ -65,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--critic-lr", type=float, help="critic learning rate")
     p.add_argument("--checkpoint-every", type=int, help="iterations between checkpoints")
     p.add_argument(
+        "--update-threads",
+        type=int,
+        help="torch threads of the PPO update (default: the cores this process may use; "
+        "set 1 on a machine shared with other CPU-bound work)",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -110,7 +116,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[FinetuneConfig, bool]:
         if not args.policy or not args.out:
             raise ValueError("finetune-ppo needs --policy PATH and --out DIR (or --resume DIR)")
         base = FinetuneConfig(policy=args.policy, out=args.out).to_dict()
-    for flag in ("policy", "out", "steps", "checkpoint_every"):
+    for flag in ("policy", "out", "steps", "checkpoint_every", "update_threads"):
         v = getattr(args, flag)
         if v is not None and not (args.resume and flag in ("policy", "out")):
             base[flag] = v

@@ -360,8 +360,17 @@ class FinetuneConfig:
     """Output folder: checkpoints/<step>/pretrained_model (+ last), train_log.jsonl."""
     checkpoint_every: int = 10
     """Iterations between checkpoints (the last iteration always writes one)."""
-    torch_threads: int = 1
-    """torch threads of the learner (and of each rollout worker)."""
+    torch_threads: int | None = None
+    """torch threads of each rollout worker (its policy steps) and of the learner outside its
+    update; None: the cores this process may use ÷ the workers, resolved when the run starts and
+    saved. The env's physics pool and the policy step alternate, so they do not compete."""
+    update_threads: int | None = None
+    """torch threads of the learner's update (critic values, GAE inputs, the PPO epochs);
+    None: the cores this process may use, resolved when the run starts and saved. Rollout and
+    update alternate, so the physics pool and the rollout workers are idle while it runs: on the
+    2-core VM, 2 threads made the update 1.6× faster than 1 (docs/design.md, *Session 7*). On a
+    machine shared with other CPU-bound work set both to 1: there a thread waiting for a busy
+    core made the same update ~18× slower."""
     env: EnvConfig = field(default_factory=EnvConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
@@ -380,7 +389,9 @@ class FinetuneConfig:
             raise ValueError(f"FinetuneConfig.out must name an output folder, got {self.out!r}")
         _positive_int("FinetuneConfig", "steps", self.steps)
         _positive_int("FinetuneConfig", "checkpoint_every", self.checkpoint_every)
-        _positive_int("FinetuneConfig", "torch_threads", self.torch_threads)
+        for name in ("torch_threads", "update_threads"):
+            if getattr(self, name) is not None:
+                _positive_int("FinetuneConfig", name, getattr(self, name))
         if self.env.num_envs % self.rollout.workers:
             raise ValueError(
                 f"EnvConfig.num_envs ({self.env.num_envs}) must be a multiple of "

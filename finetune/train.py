@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,7 @@ from finetune.curriculum import Curriculum
 from finetune.rewards import TERMS
 from finetune.rollout import RolloutRequest, config_worker_specs, make_backend
 from finetune.storage.rollout_storage import Trajectories, build_sequences
+from teleop_data.vec_env import available_cores
 
 LOG_NAME = "train_log.jsonl"
 
@@ -39,6 +42,7 @@ class Learner:
         policy, self.pre, self.post = load_pretrained(policy_dir)
         if cfg.actor.std_q_rad is None:  # resolved here, so the saved config holds the value
             cfg.actor.std_q_rad = DEFAULT_STD_Q_RAD[policy.config.action_mode]
+        resolve_threads(cfg)  # likewise
         self.norm = Normaliser.from_processors(self.pre, self.post)
         if init_std and cfg.actor.init == "scratch":  # a fresh run of the ablation
             reinitialize(policy, cfg.rollout.seed)
@@ -112,6 +116,12 @@ class Learner:
         return a.bc_pull * max(0.0, 1.0 - progress / a.bc_pull_decay_frac)
 
     def update(self, traj: Trajectories, progress: float) -> dict[str, Any]:
+        """Advantages and the PPO update of one rollout, on ``cfg.update_threads`` torch
+        threads (the thread count is restored afterwards)."""
+        with torch_threads(self.cfg.update_threads):
+            return self._update(traj, progress)
+
+    def _update(self, traj: Trajectories, progress: float) -> dict[str, Any]:
         v, adv, ret = self.advantages(traj)
         ev = explained_variance(v.ravel(), ret.ravel())
         if not self.warmup_done:
@@ -131,6 +141,29 @@ class Learner:
             "return_mean": float(ret.mean()),
             **vars(stats),
         }
+
+
+def resolve_threads(cfg: FinetuneConfig) -> None:
+    """Fill ``cfg.torch_threads`` (cores ÷ workers) and ``cfg.update_threads`` (cores) where
+    they are None, from the cores this process may use."""
+    cores = available_cores()
+    if cfg.torch_threads is None:
+        cfg.torch_threads = max(1, cores // cfg.rollout.workers)
+    if cfg.update_threads is None:
+        cfg.update_threads = cores
+
+
+@contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """torch's intra-op thread count set to ``n`` inside the block (None: unchanged)."""
+    before = torch.get_num_threads()
+    if n is not None and n != before:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 def reinitialize(policy: torch.nn.Module, seed: int) -> None:
@@ -182,6 +215,7 @@ def train(
 ) -> Path:
     """Run (or continue) the fine-tuning described by ``cfg``; returns the last checkpoint.
     ``quiet``: no progress bar; ``verbose``: keep the safety layer's per-tick warnings."""
+    resolve_threads(cfg)
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
     if resume:

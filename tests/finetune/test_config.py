@@ -63,6 +63,10 @@ def test_defaults_tasks_and_round_trip(tmp_path) -> None:
 def test_run_level_checks() -> None:
     with pytest.raises(ValueError, match="FinetuneConfig.policy"):
         FinetuneConfig(out="o")
+    with pytest.raises(ValueError, match="FinetuneConfig.update_threads"):
+        FinetuneConfig(policy="p", out="o", update_threads=0)
+    with pytest.raises(ValueError, match="FinetuneConfig.torch_threads"):
+        FinetuneConfig(policy="p", out="o", torch_threads=-1)
     with pytest.raises(ValueError, match="num_envs \\(5\\) must be a multiple of.*workers \\(2\\)"):
         FinetuneConfig(
             policy="p", out="o", env=EnvConfig(num_envs=5), rollout=RolloutConfig(workers=2)
@@ -106,3 +110,43 @@ def test_overlap_bc_reaches_the_worker_specs() -> None:
     assert [s.overlap_bc for s in config_worker_specs(cfg, "p", 2)] == [False, False]
     cfg.rollout.overlap_bc = True
     assert [s.overlap_bc for s in config_worker_specs(cfg, "p", 2)] == [True, True]
+
+
+def test_thread_defaults_are_the_cores_and_saved(tmp_path) -> None:
+    """torch_threads / update_threads None resolve, when the learner starts, to the cores ÷
+    the workers and to the cores; the config the run saves holds them."""
+    from helpers import make_tiny_policy_folder
+
+    from finetune.train import Learner
+    from teleop_data.vec_env import available_cores
+
+    folder = make_tiny_policy_folder(tmp_path / "bc")
+    cfg = FinetuneConfig(
+        policy=str(folder), out=str(tmp_path / "o"), env=EnvConfig(kind="standin", num_envs=2)
+    )
+    assert cfg.torch_threads is None and cfg.update_threads is None
+    Learner(cfg, folder)
+    assert cfg.update_threads == available_cores() >= 1
+    assert cfg.torch_threads == available_cores()  # one worker
+    back = FinetuneConfig.from_dict(cfg.to_dict())
+    assert (back.torch_threads, back.update_threads) == (cfg.torch_threads, cfg.update_threads)
+    two = FinetuneConfig(
+        policy=str(folder),
+        out=str(tmp_path / "o2"),
+        env=EnvConfig(kind="standin", num_envs=2),
+        rollout=RolloutConfig(workers=2),
+    )
+    Learner(two, folder)
+    assert two.torch_threads == max(1, available_cores() // 2)
+
+
+def test_bench_threads_option() -> None:
+    import argparse
+
+    from finetune.bench import threads_arg
+
+    assert threads_arg("1/2") == (1, 2)
+    assert threads_arg("auto") == (None, None)
+    for bad in ("0/1", "2", "a/b", "1/-1"):
+        with pytest.raises(argparse.ArgumentTypeError, match="T/U.*auto"):
+            threads_arg(bad)

@@ -89,3 +89,39 @@ def test_trainable_subset_moves_only_its_weights(tiny_policy) -> None:
         ActorConfig(trainable="lstm")
     with pytest.raises(ValueError, match="trainable must be 'all' with init='scratch'"):
         ActorConfig(init="scratch", trainable="head", bc_pull=0.0)
+
+
+def test_update_on_two_threads_matches_one_and_restores_the_count(tiny_policy, tmp_path) -> None:
+    """``FinetuneConfig.update_threads`` (a fast path): the learner's update on 2 torch threads
+    moves the actor and the critic as on 1, to float32 reduction-order tolerance, and leaves
+    the caller's thread count as it was."""
+    from finetune.config import EnvConfig, FinetuneConfig
+    from finetune.train import Learner
+
+    _, tr = rollout(tiny_policy)
+    moved = []
+    for threads in (1, 2):
+        cfg = FinetuneConfig(
+            policy=str(tiny_policy),
+            out=str(tmp_path / f"o{threads}"),
+            env=EnvConfig(kind="standin", num_envs=4),
+            ppo=PPOConfig(epochs=2, minibatches=2, sequence_length=8),
+            update_threads=threads,
+        )
+        torch.manual_seed(0)  # the critic's initial weights
+        learner = Learner(cfg, tiny_policy)
+        learner.warmup_done = True
+        before = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            stats = learner.update(tr, 0.5)
+            assert torch.get_num_threads() == 1
+        finally:
+            torch.set_num_threads(before)
+        assert stats["actor_steps"] == 4
+        moved.append(
+            {k: v.detach().clone() for k, v in learner.actor.policy.state_dict().items()}
+            | {f"critic.{k}": v.detach().clone() for k, v in learner.critic.state_dict().items()}
+        )
+    for k in moved[0]:
+        torch.testing.assert_close(moved[1][k], moved[0][k], rtol=1e-4, atol=1e-6, msg=k)
