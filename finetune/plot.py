@@ -2,10 +2,14 @@
 
     uv run python -m finetune.plot outputs/ppo                # → outputs/ppo/learning_curves.png
     uv run python -m finetune.plot outputs/ppo/train_log.jsonl --out curves.png
+    uv run python -m finetune.plot A=outputs/ppo_a B=outputs/ppo_b --out compare.png  # compared
 
 Panels over environment steps: reward (total and each weighted term), tracking error (mm) and
 success rate, the curriculum's α (mean and 10–90 % band), KL / approx-KL / clip fraction, the
-critic's explained variance, and throughput (steps/s with rollout and update time).
+critic's explained variance, and throughput (steps/s with rollout and update time). With
+several runs (``LABEL=PATH`` or PATH, labelled by its folder), one line per run on four panels:
+total reward, tracking error, success rate and mean α, each smoothed over ``--smooth``
+iterations.
 Uses matplotlib (a dependency of the project).
 """
 
@@ -101,14 +105,88 @@ def plot(recs: list[dict[str, Any]], out: Path) -> Path:
     return out
 
 
+def smooth(values: list[float], window: int) -> list[float]:
+    """Trailing mean over the last ``window`` finite values (NaN until the first one)."""
+    out, kept = [], []
+    for v in values:
+        if v == v:  # not NaN
+            kept.append(v)
+        recent = kept[-window:]
+        out.append(sum(recent) / len(recent) if recent else float("nan"))
+    return out
+
+
+def plot_compare(runs: dict[str, list[dict[str, Any]]], out: Path, window: int = 5) -> Path:
+    """One line per run (label → records) on four panels, smoothed over ``window`` iterations."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (
+        ("reward_mean", 1.0, "reward per tick"),
+        ("tracking_position_m", 1000.0, "tracking error (mm)"),
+        ("success_rate", 1.0, "success rate (episodes ended)"),
+        ("alpha_mean", 1.0, "force level α (mean)"),
+    )
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
+    for a, (key, scale, ylabel) in zip(ax.ravel(), panels, strict=True):
+        for label, recs in runs.items():
+            if key == "alpha_mean":
+                ys = [float(r["alpha"]["mean"]) for r in recs]
+            else:
+                ys = _col(recs, key, scale)
+            a.plot([r["steps"] for r in recs], smooth(ys, window), lw=1.3, label=label)
+        a.set_ylabel(ylabel)
+    ax[0, 0].legend(fontsize=8)
+    for a in ax[1]:
+        a.set_xlabel("environment steps")
+    fig.suptitle(f"trailing mean over {window} iterations")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _log_path(path: Path) -> Path:
+    return path / "train_log.jsonl" if path.is_dir() else path
+
+
+def _labelled(items: list[str]) -> dict[str, Path]:
+    """``LABEL=PATH`` or ``PATH`` (labelled by its run folder's name) → label → log path."""
+    runs: dict[str, Path] = {}
+    for item in items:
+        label, sep, path = item.partition("=")
+        log = _log_path(Path(path if sep else item))
+        name = label if sep else (log.parent.name or str(log))
+        if name in runs:
+            raise ValueError(f"two runs labelled {name!r}: name them LABEL=PATH")
+        runs[name] = log
+    return runs
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m finetune.plot", description=__doc__)
-    p.add_argument("log", type=Path, help="a run folder or its train_log.jsonl")
-    p.add_argument("--out", type=Path, help="PNG (default: beside the log)")
+    p.add_argument(
+        "log",
+        nargs="+",
+        help="a run folder or its train_log.jsonl; several (LABEL=PATH or PATH): compared",
+    )
+    p.add_argument("--out", type=Path, help="PNG (default: beside the log; required for several)")
+    p.add_argument("--smooth", type=int, default=5, help="iterations of the comparison's mean")
     args = p.parse_args(argv)
-    log = args.log / "train_log.jsonl" if args.log.is_dir() else args.log
     try:
-        out = plot(read_log(log), args.out or log.with_name("learning_curves.png"))
+        if args.smooth < 1:
+            raise ValueError(f"--smooth must be ≥ 1 iteration, got {args.smooth}")
+        if len(args.log) == 1:
+            log = _log_path(Path(args.log[0]))
+            out = plot(read_log(log), args.out or log.with_name("learning_curves.png"))
+        else:
+            if args.out is None:
+                raise ValueError("comparing several runs needs --out FILE.png")
+            runs = {k: read_log(v) for k, v in _labelled(args.log).items()}
+            out = plot_compare(runs, args.out, args.smooth)
     except (ValueError, ImportError, FileNotFoundError) as e:
         print(f"finetune.plot: {e}", file=sys.stderr)
         return 2

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from finetune.plot import main
+from finetune.plot import main, smooth
 from finetune.rewards import TERMS
 
 
@@ -42,3 +42,16 @@ def test_plot_writes_a_png(tmp_path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (tmp_path / "empty.jsonl").write_text("")
     assert main([str(tmp_path / "empty.jsonl")]) == 2
+    # several runs: one comparison PNG; --out required, labels unique
+    cmp = tmp_path / "cmp.png"
+    assert main([f"a={tmp_path}", f"b={log}", "--out", str(cmp), "--smooth", "2"]) == 0
+    assert cmp.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([str(tmp_path), str(log)]) == 2  # no --out
+    assert main([str(tmp_path), str(log), "--out", str(cmp)]) == 2  # both labelled by the folder
+
+
+def test_smooth_is_a_trailing_mean_over_finite_values() -> None:
+    nan = float("nan")
+    got = smooth([nan, 1.0, 3.0, nan, 5.0], 2)
+    assert got[0] != got[0]  # NaN before the first value
+    assert got[1:] == [1.0, 2.0, 2.0, 4.0]
