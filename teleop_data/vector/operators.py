@@ -17,7 +17,8 @@ history look-ups of the visual correction (``bisect`` on its own lists).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import bisect
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,6 +122,33 @@ def drive(s: DriveState) -> DriveState:
     return out
 
 
+def drive_rows(s: DriveState, rows: np.ndarray, dest: DriveState) -> None:
+    """:func:`drive` of M operators, written in place: ``s`` holds their (M, 2, ·) arrays
+    (read only), ``rows`` (M,) their rows in ``dest``'s (N, 2, ·) arrays, whose
+    ``sent_pos`` / ``sent_quat`` / ``ctrl_pos`` / ``ctrl_quat`` rows it updates where an arm's
+    intended pose changed (the arithmetic of :func:`drive`; tested against it)."""
+    want = s.plan_pos + s.correction
+    any_ = np.logical_or.reduce
+    changed = any_(want != s.sent_pos, axis=-1) | any_(s.plan_quat != s.sent_quat, axis=-1)
+    if not changed.any():
+        return
+    m, arm = changed.nonzero()
+    k = rows[m]
+    gripped = s.grip[m, arm] > 0.5
+    if gripped.any():
+        gm, ga, gk = m[gripped], arm[gripped], k[gripped]
+        dp = want[gm, ga] - s.sent_pos[gm, ga]
+        sq = s.sent_quat[gm, ga]
+        conj = np.concatenate([sq[:, :1], -sq[:, 1:]], axis=1)
+        dq = quat_mul(s.plan_quat[gm, ga], conj)
+        # Rᵀ is a signed permutation: these products are exact, as Rᵀ @ v is per operator.
+        dest.ctrl_pos[gk, ga] = s.ctrl_pos[gm, ga] + dp @ R_ZUP_FROM_YUP
+        dq_xr = np.concatenate([dq[:, :1], dq[:, 1:] @ R_ZUP_FROM_YUP], axis=1)
+        dest.ctrl_quat[gk, ga] = _normalized(quat_mul(dq_xr, s.ctrl_quat[gm, ga]))
+    dest.sent_pos[k, arm] = want[m, arm]
+    dest.sent_quat[k, arm] = s.plan_quat[m, arm]
+
+
 def _normalized(q: np.ndarray) -> np.ndarray:
     """(K, 4) rows divided by their norms, as ``transforms.quat_normalize`` (which raises
     ValueError for a zero or non-finite one) does one row."""
@@ -170,22 +198,87 @@ class PolledFrames:
     trigger: np.ndarray
 
 
+_FLOAT_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("plan_pos", (2, 3)),
+    ("correction", (2, 3)),
+    ("_sent_pos", (2, 3)),
+    ("plan_quat", (2, 4)),
+    ("_sent_quat", (2, 4)),
+    ("ctrl_pos", (2, 3)),
+    ("ctrl_quat", (2, 4)),
+    ("grip", (2,)),
+    ("trigger", (2,)),
+    ("tremor_f", (2, 3)),
+    ("tremor_a", (2, 3)),
+    ("tremor_phase", (2, 3)),
+    ("dt", ()),
+    ("gain", ()),
+    ("limit", ()),
+    ("amp_rad", ()),
+)
+"""Columns of the one float row per operator (the bound float fields, then four constants):
+one gather of it gives a round of frames every field, in the order the kernels read them."""
+_BOOL_LAYOUT = (("_correcting", (2,)), ("engaged_belief", (2,)))
+
+
+def _columns(layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, slice]:
+    """Each field's column slice in a row of ``layout``."""
+    out, at = {}, 0
+    for name, shape in layout:
+        size = int(np.prod(shape, dtype=np.int64))
+        out[name] = slice(at, at + size)
+        at += size
+    return out
+
+
+_COL = _columns(_FLOAT_LAYOUT)
+_BCOL = _columns(_BOOL_LAYOUT)
+_PLAN_CORR_SENT = slice(_COL["plan_pos"].start, _COL["_sent_pos"].stop)  # (3, 2, 3) per row
+_QUATS = slice(_COL["plan_quat"].start, _COL["_sent_quat"].stop)  # (2, 2, 4) per row
+_HISTORY = 128  # the operators' history lengths (``ScriptedOperator.observe_scene``/…)
+
+
+@dataclass
+class _Timing:
+    """One operator's frame-timing draws, as ``frame_due`` / ``end_frame`` make them:
+    ``lo + span · random()`` (``_uniform``) for the latency and the timestamp jitter (s)."""
+
+    random: Callable[[], float]
+    lat_lo: float
+    lat_span: float
+    jit_lo: float
+    jit_span: float
+    dt: float
+
+
 class OperatorBatch:
     """N scripted operators whose per-frame numerics run batched (see the module docstring).
 
     Call :meth:`bind` after each ``operators[k].reset(...)``: it moves that operator's arrays into
     row k and points the operator's attributes at the row, so its script works on them in place.
+    The float fields of all operators are columns of one (N, ·) array (``_FLOAT_LAYOUT``), so a
+    round of frames gathers them in one call; ``rows[name]`` is each field's (N, ...) view.
     """
 
     def __init__(self, operators: Sequence[ScriptedOperator]) -> None:
         self.ops = list(operators)
         n = len(self.ops)
-        self.rows = {name: np.zeros((n, *shape), dtype) for name, shape, dtype in BOUND_FIELDS}
-        self.dt = np.zeros(n)
-        self.gain = np.zeros(n)
-        self.limit = np.zeros(n)
-        self.amp_rad = np.zeros(n)
+        self._f = np.zeros((n, _COL["amp_rad"].stop))
+        self._b = np.zeros((n, _BCOL["engaged_belief"].stop), dtype=bool)
+        self.rows = {name: self._field(name) for name, _, _ in BOUND_FIELDS}
+        self.dt, self.gain, self.limit, self.amp_rad = (
+            self._f[:, _COL[name].start] for name in ("dt", "gain", "limit", "amp_rad")
+        )
         self._buttons: list[frozenset[str] | None] = [None] * n
+        self._timing: list[_Timing | None] = [None] * n
+
+    def _field(self, name: str) -> np.ndarray:
+        """The (N, ...) view of field ``name`` in the float or the bool rows."""
+        for layout, cols, arr in ((_FLOAT_LAYOUT, _COL, self._f), (_BOOL_LAYOUT, _BCOL, self._b)):
+            shape = dict(layout).get(name)
+            if shape is not None:
+                return arr[:, cols[name]].reshape(len(self.ops), *shape)
+        raise KeyError(name)
 
     def bind(self, k: int) -> None:
         """Adopt operator k's freshly reset state as row k (the operator then works on views)."""
@@ -200,70 +293,115 @@ class OperatorBatch:
         self.limit[k] = c.correction_limit_m
         self.amp_rad[k] = c.tremor_amp_rad
         self._buttons[k] = None
+        (lat_lo, lat_hi), j = c.latency_s, c.timestamp_jitter_s
+        self._timing[k] = _Timing(op.rng.random, lat_lo, lat_hi - lat_lo, -j, j - -j, op.dt)
 
     def poll(
         self, slots: Sequence[int], t: Sequence[float], scenes: Sequence[SceneState]
     ) -> PolledFrames:
         """``ScriptedOperator.poll`` of operators ``slots`` at control times ``t`` (per slot, s)
-        seeing ``scenes`` (one per slot); rows outside ``slots`` report no frame."""
-        n, ops = len(self.ops), self.ops
+        seeing ``scenes`` (one per slot); rows outside ``slots`` report no frame.
+
+        ``observe_scene``, ``frame_due`` and ``end_frame`` are inlined (the same history
+        updates, the same draws in the same order: ``test_vector_operators``)."""
+        n, ops, timing = len(self.ops), self.ops, self._timing
         count = [0] * n
         events: list[list[str]] = [[] for _ in range(n)]
-        due = []
+        due, t_due = [], []
         for k, tk, scene in zip(slots, t, scenes, strict=True):
             op = ops[k]
-            op.observe_scene(scene)
-            if op.frame_due(tk):
+            hist, hist_t = op._history, op._history_t
+            hist.append(scene)
+            hist_t.append(scene.t)
+            if len(hist) > _HISTORY:
+                del hist[: _HISTORY // 2], hist_t[: _HISTORY // 2]
+            tm = timing[k]
+            if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
                 due.append(k)
-        t_of = dict(zip(slots, t, strict=True))
+                t_due.append(tk)
         while due:
             self._frame(due)
-            later = []
-            for k in due:
-                op = ops[k]
+            later, t_later = [], []
+            for k, tk in zip(due, t_due, strict=True):
+                op, tm = ops[k], timing[k]
                 count[k] += 1
                 if op.pressed:
                     self._press(k, op.pressed, events[k])
                 else:  # what _press does with nothing pressed: no edge
                     self._buttons[k] = _NO_BUTTONS
-                op.end_frame()
-                if op.frame_due(t_of[k]):
+                op._next_frame_t += tm.dt + (tm.jit_lo + tm.jit_span * tm.random())
+                if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
                     later.append(k)
-            due = later
+                    t_later.append(tk)
+            due, t_due = later, t_later
         return self._newest(np.array(count, dtype=np.int64), events)
 
     def _frame(self, due: list[int]) -> None:
-        """One frame of operators ``due``: their scripts in turn, then the visual correction and
-        the controller drive batched."""
-        r, ops = self.rows, self.ops
+        """One frame of operators ``due``: their scripts in turn (``begin_frame``, inlined), the
+        plan history (``record_plan``), then the visual correction and the controller drive
+        batched on one gather of their rows."""
+        ops = self.ops
         for k in due:
-            ops[k].begin_frame()
-            ops[k].record_plan()
+            op = ops[k]
+            op.t = op._next_frame_t
+            op.seq += 1
+            if not op.finished:
+                try:
+                    next(op._script)
+                except StopIteration:
+                    op.finished = True
         idx = np.array(due)
-        active = r["_correcting"][idx] & r["engaged_belief"][idx]
-        sel = active.any(axis=1)
-        if sel.any():
-            ks = idx[sel]
-            planned, seen = zip(*(ops[k].correction_inputs() for k in ks.tolist()), strict=True)
-            r["correction"][ks] = correct(
-                r["correction"][ks],
-                active[sel],
-                np.array(planned),  # (M, 2, 3) each: np.stack's copy, without its per-item calls
-                np.array(seen),
-                self.gain[ks],
-                self.dt[ks],
-                self.limit[ks],
-            )
-        names = ("plan_pos", "plan_quat", "correction", "_sent_pos", "_sent_quat", "grip")
+        g = self._f[idx]  # (M, ·): every float field after the scripts' step
+        pcs = g[:, _PLAN_CORR_SENT].reshape(-1, 3, 2, 3)  # plan, correction, sent (views of g)
+        for k, plan in zip(due, pcs[:, 0].copy(), strict=True):
+            op = ops[k]
+            op._plan_hist.append(plan)
+            op._plan_hist_t.append(op.t)
+            if len(op._plan_hist) > _HISTORY:
+                del op._plan_hist[: _HISTORY // 2], op._plan_hist_t[: _HISTORY // 2]
+        self._correct(due, idx, g, pcs)
+        quats = g[:, _QUATS].reshape(-1, 2, 2, 4)  # plan, sent
+        r = self.rows
         state = DriveState(
-            *(r[name][idx] for name in names), r["ctrl_pos"][idx], r["ctrl_quat"][idx]
+            pcs[:, 0], quats[:, 0], pcs[:, 1], pcs[:, 2], quats[:, 1], g[:, _COL["grip"]],
+            g[:, _COL["ctrl_pos"]].reshape(-1, 2, 3), g[:, _COL["ctrl_quat"]].reshape(-1, 2, 4),
+        )  # fmt: skip
+        dest = DriveState(
+            r["plan_pos"], r["plan_quat"], r["correction"], r["_sent_pos"], r["_sent_quat"],
+            r["grip"], r["ctrl_pos"], r["ctrl_quat"],
+        )  # fmt: skip
+        drive_rows(state, idx, dest)
+
+    def _correct(self, due: list[int], idx: np.ndarray, g: np.ndarray, pcs: np.ndarray) -> None:
+        """The visual correction of the operators ``due`` (rows ``idx``) whose arms correct,
+        into their rows and into the gathered ``g`` / its (M, 3, 2, 3) view ``pcs``; the two
+        history look-ups of ``correction_inputs`` inlined."""
+        b = self._b[idx]
+        active = b[:, _BCOL["_correcting"]] & b[:, _BCOL["engaged_belief"]]
+        sel = np.logical_or.reduce(active, axis=1)
+        if not sel.any():
+            return
+        where = sel.nonzero()[0]
+        ops = self.ops
+        planned, seen = [], []
+        for i in where.tolist():
+            op = ops[due[i]]
+            scene = op._history[max(bisect.bisect_right(op._history_t, op.t - op.delay) - 1, 0)]
+            j = bisect.bisect_right(op._plan_hist_t, scene.t)
+            planned.append(op._plan_hist[max(j - 1, 0)])
+            seen.append(scene.hand_pos)
+        gs = g[where]
+        new = correct(
+            pcs[where, 1],
+            active[where],
+            np.array(planned),  # (M, 2, 3) each: np.stack's copy, without its per-item calls
+            np.array(seen),
+            gs[:, _COL["gain"].start],
+            gs[:, _COL["dt"].start],
+            gs[:, _COL["limit"].start],
         )
-        out = drive(state)
-        if out is not state:
-            r["_sent_pos"][idx] = out.sent_pos
-            r["_sent_quat"][idx] = out.sent_quat
-            r["ctrl_pos"][idx] = out.ctrl_pos
-            r["ctrl_quat"][idx] = out.ctrl_quat
+        pcs[where, 1] = new
+        self.rows["correction"][idx[where]] = new
 
     def _press(self, k: int, pressed: set[str], events: list[str]) -> None:
         """Button edges of operator k's frame (``ButtonEdges`` on its frames), as episode
@@ -279,22 +417,27 @@ class OperatorBatch:
     def _newest(self, count: np.ndarray, events: list[list[str]]) -> PolledFrames:
         """The newest frame of every operator with ``count > 0``, emitted batched."""
         n = len(self.ops)
-        r = self.rows
         out = PolledFrames(
             count, events, np.zeros(n), np.zeros((n, 2, 3)), np.zeros((n, 2, 4)),
             np.zeros((n, 2)), np.zeros((n, 2)),
         )  # fmt: skip
-        has = np.flatnonzero(count)
+        has = count.nonzero()[0]
         if has.size:
+            g = self._f[has]
             t = np.array([self.ops[k].t for k in has.tolist()])
-            tremor = (r["tremor_f"][has], r["tremor_a"][has], r["tremor_phase"][has])
-            pos, quat = emit(r["ctrl_pos"][has], r["ctrl_quat"][has], t, tremor, self.amp_rad[has])
+            tremor = tuple(g[:, _COL[f]].reshape(-1, 2, 3) for f in _TREMOR)
+            ctrl_pos = g[:, _COL["ctrl_pos"]].reshape(-1, 2, 3)
+            ctrl_quat = g[:, _COL["ctrl_quat"]].reshape(-1, 2, 4)
+            pos, quat = emit(ctrl_pos, ctrl_quat, t, tremor, g[:, _COL["amp_rad"].start])
             out.device_time[has] = t
             out.pos[has] = pos
             out.quat[has] = quat
-            out.grip[has] = r["grip"][has]
-            out.trigger[has] = r["trigger"][has]
+            out.grip[has] = g[:, _COL["grip"]]
+            out.trigger[has] = g[:, _COL["trigger"]]
         return out
+
+
+_TREMOR = ("tremor_f", "tremor_a", "tremor_phase")
 
 
 __all__ = [
@@ -304,5 +447,6 @@ __all__ = [
     "PolledFrames",
     "correct",
     "drive",
+    "drive_rows",
     "emit",
 ]

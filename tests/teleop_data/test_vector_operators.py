@@ -12,7 +12,7 @@ from teleop_data.robot import CONTROL_DT
 from teleop_data.sim import SceneState, TeleopSim
 from teleop_data.tasks import ObjectView
 from teleop_data.transforms import quat_mul as quat_mul_one
-from teleop_data.vector.operators import DriveState, OperatorBatch, correct, drive
+from teleop_data.vector.operators import DriveState, OperatorBatch, correct, drive, drive_rows
 from teleop_data.vector.spatial import norm, quat_mul
 from teleop_data.vr_input import ButtonEdges
 
@@ -149,3 +149,43 @@ def test_drive_matches_the_operator_loop():
     for k, v in ref.items():
         np.testing.assert_array_equal(getattr(out, k), v, err_msg=k)
     assert not np.array_equal(out.ctrl_pos, s.ctrl_pos)
+
+
+def test_drive_rows_writes_what_drive_returns_into_the_rows():
+    """drive_rows on M operators gathered from rows ``rows`` of N > M: those rows then hold
+    drive's outputs bit for bit, the other rows stay as they were; run again with nothing
+    changed since, it writes nothing."""
+    rng = np.random.default_rng(5)
+    m, n = 40, 64
+
+    def unit(shape):
+        q = rng.normal(size=(*shape, 4))
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+    s = DriveState(
+        rng.normal(0.3, 0.1, (m, 2, 3)), unit((m, 2)), rng.normal(0, 0.01, (m, 2, 3)),
+        rng.normal(0.3, 0.1, (m, 2, 3)), unit((m, 2)), (rng.random((m, 2)) < 0.6) * 1.0,
+        rng.normal(0.0, 0.3, (m, 2, 3)), unit((m, 2)),
+    )  # fmt: skip
+    same = rng.random((m, 2)) < 0.3
+    s.sent_pos[same] = (s.plan_pos + s.correction)[same]
+    s.sent_quat[same] = s.plan_quat[same]
+    rows = rng.permutation(n)[:m]
+    names = ("sent_pos", "sent_quat", "ctrl_pos", "ctrl_quat")
+    dest = DriveState(*(rng.normal(size=(n, *v.shape[1:])) for v in vars(s).values()))
+    for k, v in vars(s).items():  # s is what the rows held (drive_rows' caller gathers it)
+        getattr(dest, k)[rows] = v
+    before = {k: getattr(dest, k).copy() for k in names}
+    ref = drive(s)
+    drive_rows(s, rows, dest)
+    others = np.setdiff1d(np.arange(n), rows)
+    for k in names:
+        np.testing.assert_array_equal(getattr(dest, k)[rows], getattr(ref, k), err_msg=k)
+        np.testing.assert_array_equal(getattr(dest, k)[others], before[k][others], err_msg=k)
+    unchanged = DriveState(*(getattr(dest, k)[rows] for k in vars(s)))
+    unchanged.plan_pos, unchanged.plan_quat = s.plan_pos, s.plan_quat
+    unchanged.correction, unchanged.grip = s.correction, s.grip
+    kept = {k: getattr(dest, k).copy() for k in names}
+    drive_rows(unchanged, rows, dest)  # nothing changed since: nothing written
+    for k in names:
+        np.testing.assert_array_equal(getattr(dest, k), kept[k], err_msg=k)
