@@ -12,7 +12,7 @@ for term (tested bit for bit), except two norms (below).
 
 What stays a loop over slots: the gate's quaternion norm and jump distance are ``math.hypot`` /
 ``math.dist`` of each arm, CPython's correctly rounded vector norm that numpy has no ufunc for;
-both are one list comprehension of C calls over the 2N arms (~0.2 µs per arm).
+both are one ``map`` of ``math.hypot`` over the columns of the 2N arms (:func:`hypot_rows`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,15 @@ def robot_frame(pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarr
         scale = np.where(w >= 0, 1.0 / n, -1.0 / n)
         q = (quat @ _QUAT_ZUP_FROM_YUP.T) * scale[..., None]
     return p, np.where(good[..., None], q, np.nan)
+
+
+def hypot_rows(v: np.ndarray) -> np.ndarray:
+    """(..., d) → (...,): ``math.hypot`` of each row (CPython's vector norm, the gate's), one
+    ``map`` over the d columns as Python floats. ``math.dist(p, q)`` is ``math.hypot`` of the
+    differences ``p − q`` (the same C doubles), so ``hypot_rows(p - q)`` gives it (tested)."""
+    cols = v.reshape(-1, v.shape[-1]).T
+    out = np.fromiter(map(math.hypot, *(c.tolist() for c in cols)), float, cols.shape[1])
+    return out.reshape(v.shape[:-1])
 
 
 class ClutchBatch:
@@ -204,15 +213,9 @@ class InputGateBatch:
             newer = np.isnan(last_ft) | (frame_time > last_ft)
         t_fresh = np.where(newer, t, self.t_fresh[rows])
         clock_ok &= ~(t - t_fresh > self._stale_s)
-        p_l, q_l = pos.reshape(-1, 3).tolist(), quat.reshape(-1, 4).tolist()
-        n = np.array([math.hypot(*v) for v in q_l]).reshape(-1, 2)
-        jump = np.array(
-            [
-                math.dist(v, w)
-                for v, w in zip(p_l, self.pos[rows].reshape(-1, 3).tolist(), strict=True)
-            ]
-        ).reshape(-1, 2)
         with np.errstate(invalid="ignore", divide="ignore"):
+            n = hypot_rows(quat)
+            jump = hypot_rows(pos - self.pos[rows])  # math.dist's differences, then its norm
             qn = quat / n[..., None]
             last = self.quat[rows]
             dot = qn[..., 0] * last[..., 0] + qn[..., 1] * last[..., 1] + qn[..., 2] * last[..., 2]
@@ -254,4 +257,4 @@ class InputGateBatch:
         self.t_fresh[k] = layer._t_fresh
 
 
-__all__ = ["ClutchBatch", "InputGateBatch", "robot_frame"]
+__all__ = ["ClutchBatch", "InputGateBatch", "hypot_rows", "robot_frame"]

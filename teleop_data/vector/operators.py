@@ -17,7 +17,7 @@ history look-ups of the visual correction (``bisect`` on its own lists).
 
 from __future__ import annotations
 
-import bisect
+from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -386,16 +386,16 @@ class OperatorBatch:
         planned, seen = [], []
         for i in where.tolist():
             op = ops[due[i]]
-            scene = op._history[max(bisect.bisect_right(op._history_t, op.t - op.delay) - 1, 0)]
-            j = bisect.bisect_right(op._plan_hist_t, scene.t)
+            scene = op._history[max(bisect_right(op._history_t, op.t - op.delay) - 1, 0)]
+            j = bisect_right(op._plan_hist_t, scene.t)
             planned.append(op._plan_hist[max(j - 1, 0)])
             seen.append(scene.hand_pos)
         gs = g[where]
         new = correct(
             pcs[where, 1],
             active[where],
-            np.array(planned),  # (M, 2, 3) each: np.stack's copy, without its per-item calls
-            np.array(seen),
+            np.concatenate(planned).reshape(-1, 2, 3),  # np.stack's copy, without its calls
+            np.concatenate(seen).reshape(-1, 2, 3),
             gs[:, _COL["gain"].start],
             gs[:, _COL["dt"].start],
             gs[:, _COL["limit"].start],

@@ -5,6 +5,7 @@ triggers, jumps, clamps, stale and backwards clocks, rebases."""
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import pytest
 from teleop_data.robot import TORQUE_LIMITS
 from teleop_data.safety import SafetyConfig, SafetyLayer
 from teleop_data.transforms import yup_to_zup_position, yup_to_zup_quat
-from teleop_data.vector.inputs import ClutchBatch, InputGateBatch, robot_frame
+from teleop_data.vector.inputs import ClutchBatch, InputGateBatch, hypot_rows, robot_frame
 from teleop_data.vr_input import BimanualClutch, ControllerFrame, HandInput
 
 logging.getLogger("teleop_data.safety").setLevel(logging.CRITICAL)
@@ -146,3 +147,24 @@ def test_clutch_batch_refuses_a_yaw_offset() -> None:
 
     with pytest.raises(ValueError, match=r"ClutchConfig.yaw_offset must be 0 .* got 0.3"):
         ClutchBatch(2, ClutchConfig(yaw_offset=0.3))
+
+
+def test_hypot_rows_is_math_hypot_and_math_dist():
+    """Row norms and distances as the per-slot gate computes them, bit for bit, also for
+    zeros of both signs, infinities, NaNs, huge and tiny values."""
+    rng = np.random.default_rng(7)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e308, -1e308, 1e-310, 5e-324])
+    for d in (3, 4):
+        v = rng.normal(size=(400, d)) * rng.choice([1e-160, 1e-3, 1.0, 1e160], size=(400, 1))
+        w = rng.normal(size=(400, d))
+        hit = rng.random((400, d)) < 0.15
+        v[hit] = rng.choice(special, hit.sum())
+        w[rng.random((400, d)) < 0.1] = np.inf
+        got = hypot_rows(v.reshape(200, 2, d))
+        assert got.shape == (200, 2)
+        ref = np.array([math.hypot(*x) for x in v.tolist()]).reshape(200, 2)
+        np.testing.assert_array_equal(got, ref)
+        with np.errstate(invalid="ignore", over="ignore"):
+            dist = hypot_rows(v - w)
+        ref = [math.dist(x, y) for x, y in zip(v.tolist(), w.tolist(), strict=True)]
+        np.testing.assert_array_equal(dist, ref)
