@@ -277,7 +277,9 @@ class OperatorBatch:
         for layout, cols, arr in ((_FLOAT_LAYOUT, _COL, self._f), (_BOOL_LAYOUT, _BCOL, self._b)):
             shape = dict(layout).get(name)
             if shape is not None:
-                return arr[:, cols[name]].reshape(len(self.ops), *shape)
+                view = arr[:, cols[name]].reshape(len(self.ops), *shape)
+                assert np.shares_memory(view, arr), name  # a view: the rows write through
+                return view
         raise KeyError(name)
 
     def bind(self, k: int) -> None:

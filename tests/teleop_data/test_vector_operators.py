@@ -12,7 +12,14 @@ from teleop_data.robot import CONTROL_DT
 from teleop_data.sim import SceneState, TeleopSim
 from teleop_data.tasks import ObjectView
 from teleop_data.transforms import quat_mul as quat_mul_one
-from teleop_data.vector.operators import DriveState, OperatorBatch, correct, drive, drive_rows
+from teleop_data.vector.operators import (
+    BOUND_FIELDS,
+    DriveState,
+    OperatorBatch,
+    correct,
+    drive,
+    drive_rows,
+)
 from teleop_data.vector.spatial import norm, quat_mul
 from teleop_data.vr_input import ButtonEdges
 
@@ -189,3 +196,19 @@ def test_drive_rows_writes_what_drive_returns_into_the_rows():
     drive_rows(unchanged, rows, dest)  # nothing changed since: nothing written
     for k in names:
         np.testing.assert_array_equal(getattr(dest, k), kept[k], err_msg=k)
+
+
+def test_bound_rows_are_views_of_the_packed_arrays():
+    """Every bound field is an (N, ...) view of the batch's packed rows with the field's shape
+    and dtype, and an operator's attribute writes through to both after bind."""
+    batch = OperatorBatch([_fresh_operator() for _ in range(3)])
+    batch.bind(1)
+    op = batch.ops[1]
+    for name, shape, dtype in BOUND_FIELDS:
+        rows = batch.rows[name]
+        assert rows.shape == (3, *shape) and rows.dtype == np.dtype(dtype), name
+        assert np.shares_memory(rows, batch._b if dtype is bool else batch._f), name
+        attr = getattr(op, name)
+        attr[...] = np.arange(attr.size).reshape(attr.shape) % 2 + 1
+        np.testing.assert_array_equal(rows[1], attr)
+        assert not rows[0].any() and not rows[2].any(), name
