@@ -42,8 +42,8 @@ def _col(recs: list[dict[str, Any]], key: str, scale: float = 1.0) -> list[float
     return [nan if r.get(key) is None else float(r[key]) * scale for r in recs]
 
 
-def plot(recs: list[dict[str, Any]], out: Path) -> Path:
-    """Draw the panels of :data:`__doc__` to ``out`` (PNG)."""
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the file-only Agg backend (ImportError saying how to install)."""
     try:
         import matplotlib
 
@@ -51,6 +51,12 @@ def plot(recs: list[dict[str, Any]], out: Path) -> Path:
         import matplotlib.pyplot as plt
     except ImportError as e:
         raise ImportError("finetune.plot needs matplotlib: uv sync") from e
+    return plt
+
+
+def plot(recs: list[dict[str, Any]], out: Path) -> Path:
+    """Draw the panels of :data:`__doc__` to ``out`` (PNG)."""
+    plt = _pyplot()
     x = [r["steps"] for r in recs]
     fig, ax = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
     a = ax[0, 0]
@@ -118,10 +124,7 @@ def smooth(values: list[float], window: int) -> list[float]:
 
 def plot_compare(runs: dict[str, list[dict[str, Any]]], out: Path, window: int = 5) -> Path:
     """One line per run (label → records) on four panels, smoothed over ``window`` iterations."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     panels = (
         ("reward_mean", 1.0, "reward per tick"),

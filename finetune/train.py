@@ -215,8 +215,6 @@ def train(
 ) -> Path:
     """Run (or continue) the fine-tuning described by ``cfg``; returns the last checkpoint.
     ``quiet``: no progress bar; ``verbose``: keep the safety layer's per-tick warnings."""
-    resolve_threads(cfg)
-    torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
     if resume:
         last = ckpt.last_checkpoint(out)
@@ -237,6 +235,7 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
         ref = ckpt.copy_reference(cfg.policy, out)
         learner = Learner(cfg, ref)
+    torch.set_num_threads(cfg.torch_threads)  # resolved by the learner
     cfg.save(out / "finetune_config.json")
     backend = make_backend(
         cfg.rollout.backend,

@@ -41,6 +41,9 @@ from teleop_data.vr_input import ControllerFrame, HandInput
 LEFT, RIGHT = 0, 1
 _LEFT_FACE = frozenset({"X", "Y"})
 _RIGHT_FACE = frozenset({"A", "B"})
+HISTORY_LEN = 128
+"""Longest perception and plan history an operator keeps; past it the older half is dropped, so
+1.3–2.6 s of 50 Hz scenes stay: far more than a reaction delay."""
 _NO_BUTTONS: frozenset[str] = frozenset()
 Steps = Generator[None, None, None]
 PoseFn = Callable[[SceneState], tuple[np.ndarray, np.ndarray]]
@@ -183,8 +186,8 @@ class ScriptedOperator:
         """Remember what is seen at this control tick (the perception history)."""
         self._history.append(scene)
         self._history_t.append(scene.t)
-        if len(self._history) > 128:  # keep ~1.3 s of scenes: far more than a reaction delay
-            del self._history[:64], self._history_t[:64]
+        if len(self._history) > HISTORY_LEN:
+            del self._history[: HISTORY_LEN // 2], self._history_t[: HISTORY_LEN // 2]
 
     def frame_due(self, t: float) -> bool:
         """Whether the next frame has arrived by control time ``t`` (s); draws its latency."""
@@ -231,8 +234,8 @@ class ScriptedOperator:
         """Remember this frame's intended hand positions (for the visual correction)."""
         self._plan_hist.append(self.plan_pos.copy())
         self._plan_hist_t.append(self.t)
-        if len(self._plan_hist) > 128:
-            del self._plan_hist[:64], self._plan_hist_t[:64]
+        if len(self._plan_hist) > HISTORY_LEN:
+            del self._plan_hist[: HISTORY_LEN // 2], self._plan_hist_t[: HISTORY_LEN // 2]
 
     def correction_inputs(self) -> tuple[np.ndarray, np.ndarray]:
         """(planned (2, 3) m, seen (2, 3) m): the intended hand positions at the instant of the

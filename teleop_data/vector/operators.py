@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleop_data.loop import EVENT_BUTTONS
-from teleop_data.operators.base import ScriptedOperator
+from teleop_data.operators.base import HISTORY_LEN, ScriptedOperator
 from teleop_data.sim import SceneState
 from teleop_data.transforms import R_ZUP_FROM_YUP
 from teleop_data.vector.spatial import norm, quat_mul
@@ -96,29 +96,12 @@ class DriveState:
 def drive(s: DriveState) -> DriveState:
     """``ScriptedOperator._drive_controllers`` over M operators: each arm whose intended pose
     changed moves its controller (if gripped) by that change, mapped from the robot frame to
-    WebXR; returns the updated state (new arrays where anything changed)."""
-    want = s.plan_pos + s.correction
-    changed = (want != s.sent_pos).any(axis=-1) | (s.plan_quat != s.sent_quat).any(axis=-1)
-    if not changed.any():
-        return s
-    m, arm = np.nonzero(changed)
+    WebXR; returns the updated state (:func:`drive_rows` into copies of the arrays it writes)."""
     out = DriveState(
         s.plan_pos, s.plan_quat, s.correction, s.sent_pos.copy(), s.sent_quat.copy(), s.grip,
         s.ctrl_pos.copy(), s.ctrl_quat.copy(),
     )  # fmt: skip
-    gripped = s.grip[m, arm] > 0.5
-    if gripped.any():
-        gm, ga = m[gripped], arm[gripped]
-        dp = want[gm, ga] - s.sent_pos[gm, ga]
-        sq = s.sent_quat[gm, ga]
-        conj = np.concatenate([sq[:, :1], -sq[:, 1:]], axis=1)
-        dq = quat_mul(s.plan_quat[gm, ga], conj)
-        # Rᵀ is a signed permutation: these products are exact, as Rᵀ @ v is per operator.
-        out.ctrl_pos[gm, ga] = s.ctrl_pos[gm, ga] + dp @ R_ZUP_FROM_YUP
-        dq_xr = np.concatenate([dq[:, :1], dq[:, 1:] @ R_ZUP_FROM_YUP], axis=1)
-        out.ctrl_quat[gm, ga] = _normalized(quat_mul(dq_xr, s.ctrl_quat[gm, ga]))
-    out.sent_pos[m, arm] = want[m, arm]
-    out.sent_quat[m, arm] = s.plan_quat[m, arm]
+    drive_rows(s, np.arange(len(s.grip)), out)
     return out
 
 
@@ -126,7 +109,7 @@ def drive_rows(s: DriveState, rows: np.ndarray, dest: DriveState) -> None:
     """:func:`drive` of M operators, written in place: ``s`` holds their (M, 2, ·) arrays
     (read only), ``rows`` (M,) their rows in ``dest``'s (N, 2, ·) arrays, whose
     ``sent_pos`` / ``sent_quat`` / ``ctrl_pos`` / ``ctrl_quat`` rows it updates where an arm's
-    intended pose changed (the arithmetic of :func:`drive`; tested against it)."""
+    intended pose changed (tested against the per-operator loop, and scattered into rows)."""
     want = s.plan_pos + s.correction
     any_ = np.logical_or.reduce
     changed = any_(want != s.sent_pos, axis=-1) | any_(s.plan_quat != s.sent_quat, axis=-1)
@@ -235,7 +218,7 @@ _COL = _columns(_FLOAT_LAYOUT)
 _BCOL = _columns(_BOOL_LAYOUT)
 _PLAN_CORR_SENT = slice(_COL["plan_pos"].start, _COL["_sent_pos"].stop)  # (3, 2, 3) per row
 _QUATS = slice(_COL["plan_quat"].start, _COL["_sent_quat"].stop)  # (2, 2, 4) per row
-_HISTORY = 128  # the operators' history lengths (``ScriptedOperator.observe_scene``/…)
+_TREMOR = ("tremor_f", "tremor_a", "tremor_phase")
 
 
 @dataclass
@@ -315,8 +298,8 @@ class OperatorBatch:
             hist, hist_t = op._history, op._history_t
             hist.append(scene)
             hist_t.append(scene.t)
-            if len(hist) > _HISTORY:
-                del hist[: _HISTORY // 2], hist_t[: _HISTORY // 2]
+            if len(hist) > HISTORY_LEN:
+                del hist[: HISTORY_LEN // 2], hist_t[: HISTORY_LEN // 2]
             tm = timing[k]
             if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
                 due.append(k)
@@ -359,8 +342,8 @@ class OperatorBatch:
             op = ops[k]
             op._plan_hist.append(plan)
             op._plan_hist_t.append(op.t)
-            if len(op._plan_hist) > _HISTORY:
-                del op._plan_hist[: _HISTORY // 2], op._plan_hist_t[: _HISTORY // 2]
+            if len(op._plan_hist) > HISTORY_LEN:
+                del op._plan_hist[: HISTORY_LEN // 2], op._plan_hist_t[: HISTORY_LEN // 2]
         self._correct(due, idx, g, pcs)
         quats = g[:, _QUATS].reshape(-1, 2, 2, 4)  # plan, sent
         r = self.rows
@@ -437,9 +420,6 @@ class OperatorBatch:
             out.grip[has] = g[:, _COL["grip"]]
             out.trigger[has] = g[:, _COL["trigger"]]
         return out
-
-
-_TREMOR = ("tremor_f", "tremor_a", "tremor_phase")
 
 
 __all__ = [

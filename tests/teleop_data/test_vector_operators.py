@@ -127,11 +127,9 @@ def test_correct_matches_the_operator_loop_also_past_the_limit():
     assert (np.linalg.norm(ref, axis=2)[active] >= c.correction_limit_m - 1e-12).sum() > 10
 
 
-def test_drive_matches_the_operator_loop():
-    """Random intended-pose changes on gripped and released arms, some arms unchanged."""
-    rng = np.random.default_rng(4)
-    op = _fresh_operator()
-    m = 60
+def _random_drive_state(rng: np.random.Generator, m: int) -> DriveState:
+    """M operators' drive inputs: random intended-pose changes on gripped and released arms,
+    ~30 % of the arms unchanged since the last frame."""
 
     def unit(shape):
         q = rng.normal(size=(*shape, 4))
@@ -145,6 +143,16 @@ def test_drive_matches_the_operator_loop():
     same = rng.random((m, 2)) < 0.3
     s.sent_pos[same] = (s.plan_pos + s.correction)[same]
     s.sent_quat[same] = s.plan_quat[same]
+    return s
+
+
+def test_drive_matches_the_operator_loop():
+    """Random intended-pose changes on gripped and released arms, some arms unchanged."""
+    rng = np.random.default_rng(4)
+    op = _fresh_operator()
+    m = 60
+
+    s = _random_drive_state(rng, m)
     ref = {k: getattr(s, k).copy() for k in ("sent_pos", "sent_quat", "ctrl_pos", "ctrl_quat")}
     for i in range(m):
         op.plan_pos, op.plan_quat, op.correction = s.plan_pos[i], s.plan_quat[i], s.correction[i]
@@ -165,18 +173,7 @@ def test_drive_rows_writes_what_drive_returns_into_the_rows():
     rng = np.random.default_rng(5)
     m, n = 40, 64
 
-    def unit(shape):
-        q = rng.normal(size=(*shape, 4))
-        return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-    s = DriveState(
-        rng.normal(0.3, 0.1, (m, 2, 3)), unit((m, 2)), rng.normal(0, 0.01, (m, 2, 3)),
-        rng.normal(0.3, 0.1, (m, 2, 3)), unit((m, 2)), (rng.random((m, 2)) < 0.6) * 1.0,
-        rng.normal(0.0, 0.3, (m, 2, 3)), unit((m, 2)),
-    )  # fmt: skip
-    same = rng.random((m, 2)) < 0.3
-    s.sent_pos[same] = (s.plan_pos + s.correction)[same]
-    s.sent_quat[same] = s.plan_quat[same]
+    s = _random_drive_state(rng, m)
     rows = rng.permutation(n)[:m]
     names = ("sent_pos", "sent_quat", "ctrl_pos", "ctrl_quat")
     dest = DriveState(*(rng.normal(size=(n, *v.shape[1:])) for v in vars(s).values()))
