@@ -191,7 +191,7 @@ def basis_axis_quat(i: int, angle: float) -> list[float]:
     if h == 0.0:
         c, s = 1.0, float(h)
     else:
-        c, s = float(np.cos(h)), float(np.sin(h))
+        c, s = math.cos(h), math.sin(h)  # libm's, as numpy's float64 cos/sin (tested)
     ex, ey, ez = _BASIS[i]
     return [c, s * ex, s * ey, s * ez]
 

@@ -180,6 +180,8 @@ class G1TeleopVecEnv(VectorEnv):
             self._groups.append((name, slots, scene, TaskReader(scene)))
             self._group_of[slots] = gi
             self._row_of[slots] = np.arange(len(slots))
+        # A group of every slot (one task) indexes the env's arrays by a slice: views, no gathers.
+        self._group_sel = [slice(None) if len(g[1]) == n else g[1] for g in self._groups]
         ix = self._groups[0][2].index
         self._q_lo = ix.q_lower
         self._q_hi = ix.q_upper
@@ -299,13 +301,13 @@ class G1TeleopVecEnv(VectorEnv):
         q_t, tau_ff, held = self._filter_command(a, ~self._ok)
         engaged, target_pos = self._engaged.copy(), self._target_pos.copy()
         tau = np.zeros((self.num_envs, N_JOINTS))
-        for _, slots, scene, reader in self._groups:
-            rows_tau = scene.step(q_t[slots], tau_ff[slots], self._grippers[slots])
-            tau[slots] = rows_tau
-            self._wrench[slots, 0:3] = scene.forces[:, 0]
-            self._wrench[slots, 6:9] = scene.forces[:, 1]
-            reader.read(self, slots)
-            self._update_success(slots, reader.success())
+        for (_, _, scene, reader), sel in zip(self._groups, self._group_sel, strict=True):
+            rows_tau = scene.step(q_t[sel], tau_ff[sel], self._grippers[sel])
+            tau[sel] = rows_tau
+            self._wrench[sel, 0:3] = scene.forces[:, 0]
+            self._wrench[sel, 6:9] = scene.forces[:, 1]
+            reader.read(self, sel)
+            self._update_success(sel, reader.success())
         self._t += CONTROL_DT
         self._elapsed += 1
         self._apply_events()
@@ -423,7 +425,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._last_cmd = out
         return out[:, :N_JOINTS], out[:, N_JOINTS:], held
 
-    def _update_success(self, slots: np.ndarray, now: np.ndarray) -> None:
+    def _update_success(self, slots: np.ndarray | slice, now: np.ndarray) -> None:
         streak = np.where(now, self._streak[slots] + 1, 0)
         self._streak[slots] = streak
         self._success[slots] |= streak >= self._hold_ticks[slots]
@@ -458,8 +460,12 @@ class G1TeleopVecEnv(VectorEnv):
         scripts), the clutch on each newest frame and the safety layer's input gate (batched
         but for rare ticks), into the targets, flags and grippers of those slots."""
         todo = idx.tolist()
-        polled = self._operators.poll(todo, self._t[idx].tolist(), self._scenes(idx))
-        rows = idx[polled.count[idx] > 0]
+        # Every slot (each tick): views instead of gathers and scatters of whole arrays.
+        sel = slice(None) if idx.size == self.num_envs else idx
+        polled = self._operators.poll(
+            todo, self._t[sel].tolist(), self._scenes(idx), self._hand_pos[sel]
+        )
+        rows = idx[polled.count[sel] > 0]
         if rows.size:
             frame = (polled.pos[rows], polled.quat[rows], polled.grip[rows], polled.trigger[rows])
             just = self._clutch.update(rows, frame, self._hand_pos[rows], self._hand_quat[rows])
@@ -472,14 +478,14 @@ class G1TeleopVecEnv(VectorEnv):
             self._grippers[rows] = self._clutch.gripper[rows]
         for k in todo:
             self._events[k] = polled.events[k]
-        self._engaged[idx] = self._clutch.engaged[idx]
+        self._engaged[sel] = self._clutch.engaged[sel]
         c = self._clutch
         ok = self._gate.check(
-            idx, self._t[idx], self._frame_time[idx], c.out_pos[idx], c.out_quat[idx]
+            idx, self._t[sel], self._frame_time[sel], c.out_pos[sel], c.out_quat[sel]
         )
-        self._target_pos[idx] = self._gate.pos[idx]
-        self._target_quat[idx] = self._gate.quat[idx]
-        self._ok[idx] = ok
+        self._target_pos[sel] = self._gate.pos[sel]
+        self._target_quat[sel] = self._gate.quat[sel]
+        self._ok[sel] = ok
 
     def _observe(self, slots: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """TeleopLoop.observe for ``slots`` (default all): the operator's frames through clutch,

@@ -391,11 +391,13 @@ class ScriptedOperator:
         paths = []
         for k, (ep, eq) in ends.items():
             sp, sq = start[k]
-            paths.append((k, sp, ep - sp, slerp_path(sq, eq)))
+            # Python floats: sp + dp·s element by element is numpy's arithmetic (the same
+            # doubles) at a third of its per-frame cost.
+            paths.append((k, sp.tolist(), (ep - sp).tolist(), slerp_path(sq, eq)))
         for i in range(n):
             s = min_jerk((i + 1) / n)
-            for k, sp, dp, rot in paths:
-                self.plan_pos[k] = sp + dp * s
+            for k, (p0, p1, p2), (d0, d1, d2), rot in paths:
+                self.plan_pos[k] = (p0 + d0 * s, p1 + d1 * s, p2 + d2 * s)
                 self.plan_quat[k] = rot(s)
             yield
 
@@ -426,9 +428,11 @@ class ScriptedOperator:
                 step = gp - self.plan_pos[k]
                 n = vec_norm(step)
                 lim = max_speed * self.dt
-                if n > lim:
-                    step *= lim / n
-                self.plan_pos[k] = self.plan_pos[k] + step
+                (s0, s1, s2), (p0, p1, p2) = step.tolist(), self.plan_pos[k].tolist()
+                if n > lim:  # in Python floats: numpy's step *= f, plan + step
+                    f = lim / n
+                    s0, s1, s2 = s0 * f, s1 * f, s2 * f
+                self.plan_pos[k] = (p0 + s0, p1 + s1, p2 + s2)
                 self.plan_quat[k] = quat_slerp(self.plan_quat[k], gq, min(1.0, 3.0 * self.dt))
             yield
         return False

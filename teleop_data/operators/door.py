@@ -3,6 +3,7 @@ pushing harder while the door does not give, following the handle round its arc.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 
 import numpy as np
@@ -22,8 +23,9 @@ def push_pose(seen, angle: float, depth: float) -> tuple[np.ndarray, np.ndarray]
     hinge, _ = seen.objects.poses["hinge"]
     r = seen.objects.scalars["handle_radius"]
     # handle = hinge + r·(sin, cos, 0), then + (cos, −sin, 0)·d: the numpy products and sums
-    # element by element in Python floats (the same doubles; this runs every frame of a push).
-    s, c = float(np.sin(angle)), float(np.cos(angle))
+    # element by element in Python floats (the same doubles; this runs every frame of a push),
+    # math's sin and cos being libm's, which numpy's float64 ones call (test_transforms).
+    s, c = math.sin(angle), math.cos(angle)
     hx, hy, hz = hinge.tolist()
     d = depth - FINGERTIP_FROM_PALM_M
     pos = np.array([hx + r * s + c * d, hy + r * c + -s * d, hz + r * 0.0 + 0.0 * d])

@@ -2,13 +2,15 @@
 
 :class:`ClutchBatch` is N :class:`~teleop_data.vr_input.BimanualClutch` and :class:`InputGateBatch`
 N :class:`~teleop_data.safety.SafetyLayer` input gates, their state held as (N, 2, ...) arrays.
-The ticks that make up nearly all of an episode run in numpy over the slots: an engaged arm that
-stays engaged (the clutch mapping) or a released one that stays released, and a frame that passes
-every check of the gate. Every other tick of a slot, an engage, a release, a non-finite pose, a
-hold or a workspace clamp, goes through that slot's own ``ArmClutch`` / ``SafetyLayer`` (state
-copied in and back), so the rare branches, their logging and counters are the same code as
+The ticks that make up nearly all of an episode run over the slots in one compiled call each
+(``kernels.clutch_common``, ``kernels.gate_common``): an engaged arm that stays engaged (the
+clutch mapping) or a released one that stays released, and a frame that passes every check of
+the gate. Every other tick of a slot, an engage, a release, a non-finite pose, a hold or a
+workspace clamp, goes through that slot's own ``ArmClutch`` / ``SafetyLayer`` (state copied in
+and back), so the rare branches, their logging and counters are the same code as
 ``record-session`` and ``evaluate`` run. The batched arithmetic repeats the per-slot one term
-for term (tested bit for bit), except two norms (below).
+for term (tested bit for bit); the clutch's one general product, the quaternion offset, stays
+numpy's matmul, as the per-slot clutch computes it, and the two norms below stay CPython's.
 
 What stays a loop over slots: the gate's quaternion norm and jump distance are ``math.hypot`` /
 ``math.dist`` of each arm, CPython's correctly rounded vector norm that numpy has no ufunc for;
@@ -23,13 +25,15 @@ import numpy as np
 
 from teleop_data.safety import SafetyLayer
 from teleop_data.transforms import _QUAT_ZUP_FROM_YUP, R_ZUP_FROM_YUP
+from teleop_data.vector.kernels import clutch_common, gate_common
 from teleop_data.vr_input import ArmClutch, ClutchConfig, HandInput
 
 
 def robot_frame(pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``vr_input.to_robot_frame`` (zero yaw) of (..., 3) WebXR positions (m) and (..., 4) wxyz
     orientations: robot-frame positions and unit quaternions (w ≥ 0; all-NaN for a zero or
-    non-finite orientation)."""
+    non-finite orientation). The numpy form of the mapping ``kernels.clutch_common`` compiles
+    (tested against ``to_robot_frame``)."""
     p = pos @ R_ZUP_FROM_YUP.T  # a signed permutation: exact, as R @ p per row
     w, x, y, z = (quat[..., i] for i in range(4))
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
@@ -94,20 +98,17 @@ class ClutchBatch:
         Returns ``just_engaged`` (M, 2) bool."""
         pos, quat, grip, trigger = frame
         c = self.config
-        g = np.where(np.isfinite(grip), grip, 0.0)
-        eng, locked = self.engaged[rows], self.locked[rows]
-        stay = eng & (g > c.release_threshold)
-        idle = ~eng & ~locked & (g < c.engage_threshold)
-        fin = np.isfinite(trigger)
-        clipped = np.where(trigger < 0.0, 0.0, np.where(trigger > 1.0, 1.0, trigger))
-        gripper = np.where(fin, clipped, self.gripper[rows])
-        ok = self._map(rows, stay, pos, quat)
-        self.gripper[rows] = np.where(stay | idle, gripper, self.gripper[rows])
-        i, a = np.nonzero(idle)
-        self.out_pos[rows[i], a] = self.pos[rows[i], a]  # a released arm holds its target
-        self.out_quat[rows[i], a] = self.quat[rows[i], a]
-        just = np.zeros_like(stay)
-        for i, a in zip(*np.nonzero(~(ok | idle)), strict=True):
+        state = (
+            self.pos, self.quat, self.out_pos, self.out_quat, self.engaged, self.locked,
+            self.gripper, self.pos_offset, self.quat_offset,
+        )  # fmt: skip
+        done = clutch_common(
+            rows, frame, state, c.engage_threshold, c.release_threshold, c.position_scale
+        )
+        just = np.zeros((rows.size, 2), dtype=bool)
+        if done.all():
+            return just
+        for i, a in zip(*np.nonzero(~done), strict=True):
             hand = HandInput.trusted(
                 pos[i, a].copy(), quat[i, a].copy(), float(grip[i, a]), float(trigger[i, a]),
                 frozenset(),
@@ -116,29 +117,6 @@ class ClutchBatch:
                 int(rows[i]), int(a), hand, measured_pos[i, a], measured_quat[i, a]
             )
         return just
-
-    def _map(self, rows: np.ndarray, stay: np.ndarray, pos: np.ndarray, quat: np.ndarray):
-        """The clutch mapping of the arms ``stay`` (M, 2) that stay engaged; returns (M, 2)
-        bool, True where it gave a finite target (the others go the per-arm way)."""
-        ok = np.zeros_like(stay)
-        if not stay.any():
-            return ok
-        i, a = np.nonzero(stay)
-        k = rows[i]
-        p, q = robot_frame(pos[i, a], quat[i, a])
-        scale = self.config.position_scale
-        tp = self.pos_offset[k, a] + (p if scale == 1.0 else scale * p)
-        good = np.isfinite(tp[:, 0] + tp[:, 1] + tp[:, 2]) & ~np.isnan(q[:, 0])
-        tq = np.matmul(self.quat_offset[k, a], q[:, :, None])[:, :, 0]
-        last = self.quat[k, a]
-        d = tq[:, 0] * last[:, 0] + tq[:, 1] * last[:, 1] + tq[:, 2] * last[:, 2]
-        d = d + tq[:, 3] * last[:, 3]
-        tq = np.where((d < 0.0)[:, None], -tq, tq)
-        i, a, k, tp, tq = i[good], a[good], k[good], tp[good], tq[good]
-        self.pos[k, a] = self.out_pos[k, a] = tp
-        self.quat[k, a] = self.out_quat[k, a] = tq
-        ok[i, a] = True
-        return ok
 
     def _one(self, k: int, a: int, hand: HandInput, mp: np.ndarray, mq: np.ndarray) -> bool:
         """Arm a of slot k through its own ArmClutch; returns just_engaged."""
@@ -188,6 +166,10 @@ class InputGateBatch:
         self._stale_s, self._qtol = cfg.stale_timeout_s, cfg.quat_norm_tol
         self._max_jump = cfg.max_pos_jump_m
         self._min_dot = math.cos(math.radians(cfg.max_rot_jump_deg) / 2.0)
+        self._limits = (
+            float(self._stale_s), float(self._qtol), float(self._max_jump), self._min_dot,
+            self._lo.astype(float), self._hi.astype(float),
+        )  # fmt: skip
 
     def reset(self, k: int, q: np.ndarray, pos: np.ndarray, quat: np.ndarray, t: float) -> None:
         """``SafetyLayer.reset`` of slot k."""
@@ -207,29 +189,12 @@ class InputGateBatch:
         """Gate slots ``rows`` (M,) at control times ``t`` (M,) s with device times
         ``frame_time`` (M,) s (NaN: no frame yet) and clutch targets ``pos`` (M, 2, 3) /
         ``quat`` (M, 2, 4). Updates ``self.pos`` / ``self.quat``; returns ok (M, 2) bool."""
-        last_ft = self.frame_time[rows]
         with np.errstate(invalid="ignore"):
-            clock_ok = np.isfinite(frame_time) & np.isfinite(t) & ~(frame_time < last_ft)
-            newer = np.isnan(last_ft) | (frame_time > last_ft)
-        t_fresh = np.where(newer, t, self.t_fresh[rows])
-        clock_ok &= ~(t - t_fresh > self._stale_s)
-        with np.errstate(invalid="ignore", divide="ignore"):
             n = hypot_rows(quat)
             jump = hypot_rows(pos - self.pos[rows])  # math.dist's differences, then its norm
-            qn = quat / n[..., None]
-            last = self.quat[rows]
-            dot = qn[..., 0] * last[..., 0] + qn[..., 1] * last[..., 1] + qn[..., 2] * last[..., 2]
-            dot = np.abs(dot + qn[..., 3] * last[..., 3])
-            arm_ok = np.isfinite(pos).all(-1) & np.isfinite(quat).all(-1)
-            arm_ok &= (np.abs(n - 1.0) <= self._qtol) & (jump <= self._max_jump)
-            arm_ok &= (dot >= self._min_dot) & ((pos >= self._lo) & (pos <= self._hi)).all(-1)
-        common = clock_ok & arm_ok.all(axis=1)
+        state = (self.pos, self.quat, self.frame_time, self.t_fresh, self._stale_holds)
+        common = gate_common(rows, t, frame_time, pos, quat, n, jump, state, self._limits)
         ok = np.ones((rows.size, 2), dtype=bool)
-        c = rows[common]
-        self.pos[c], self.quat[c] = pos[common], qn[common]
-        self.t_fresh[c] = t_fresh[common]
-        self.frame_time[c] = frame_time[common]
-        self._stale_holds[c] = True
         for i in np.flatnonzero(~common).tolist():
             ok[i] = self._one(int(rows[i]), float(t[i]), float(frame_time[i]), pos[i], quat[i])
         return ok

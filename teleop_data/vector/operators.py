@@ -6,18 +6,20 @@ the visual correction, driving the controllers from the intended hand poses, and
 the emitted pose. :class:`OperatorBatch` keeps those arrays of all N operators in (N, ...) arrays
 (each operator's attributes are views of its row, so its script reads and writes them as
 before), steps every operator's script by one frame in a short Python loop, then runs those
-three stages for all operators whose frame is due in numpy. The kernels below repeat the
-per-operator arithmetic term for term, so a batch gives the very frames each operator's own
+three stages for all operators whose frame is due in one compiled call
+(:mod:`teleop_data.vector.kernels`). The numpy kernels below (:func:`correct`,
+:func:`drive_rows`, :func:`emit`) are the per-operator arithmetic term for term over a leading
+axis, and the compiled ones repeat them; a batch gives the very frames each operator's own
 :meth:`~teleop_data.operators.base.ScriptedOperator.poll` gives (tested bit for bit).
 
 What stays per operator, in Python: the frame timing (random latency and jitter from each
-operator's own generator, interleaved with its script's draws), the script step, and the two
-history look-ups of the visual correction (``bisect`` on its own lists).
+operator's own generator, interleaved with its script's draws) and the script step. The two
+history look-ups of the visual correction run in the compiled call, on copies of the histories
+kept as rows (:func:`~teleop_data.vector.kernels.append_rows`, trimmed as the lists are).
 """
 
 from __future__ import annotations
 
-from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -27,6 +29,7 @@ from teleop_data.loop import EVENT_BUTTONS
 from teleop_data.operators.base import HISTORY_LEN, ScriptedOperator
 from teleop_data.sim import SceneState
 from teleop_data.transforms import R_ZUP_FROM_YUP
+from teleop_data.vector.kernels import N_COLS, append_rows, emit_rows, frame_round
 from teleop_data.vector.spatial import norm, quat_mul
 
 BOUND_FIELDS: tuple[tuple[str, tuple[int, ...], type], ...] = (
@@ -216,9 +219,17 @@ def _columns(layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, slice
 
 _COL = _columns(_FLOAT_LAYOUT)
 _BCOL = _columns(_BOOL_LAYOUT)
-_PLAN_CORR_SENT = slice(_COL["plan_pos"].start, _COL["_sent_pos"].stop)  # (3, 2, 3) per row
-_QUATS = slice(_COL["plan_quat"].start, _COL["_sent_quat"].stop)  # (2, 2, 4) per row
-_TREMOR = ("tremor_f", "tremor_a", "tremor_phase")
+_KERNEL_COLS = np.array(
+    [_COL[name].start for name in (
+        "plan_pos", "correction", "_sent_pos", "plan_quat", "_sent_quat", "ctrl_pos",
+        "ctrl_quat", "grip", "dt", "gain", "limit",
+    )] + [_BCOL["_correcting"].start, _BCOL["engaged_belief"].start] + [
+        _COL[name].start for name in ("tremor_f", "tremor_a", "tremor_phase", "amp_rad", "trigger")
+    ],
+    dtype=np.int64,
+)  # fmt: skip
+"""Column starts in :func:`~teleop_data.vector.kernels.frame_round`'s order."""
+assert _KERNEL_COLS.size == N_COLS
 
 
 @dataclass
@@ -254,6 +265,15 @@ class OperatorBatch:
         )
         self._buttons: list[frozenset[str] | None] = [None] * n
         self._timing: list[_Timing | None] = [None] * n
+        # The histories the visual correction looks up, as rows (a list trimmed on passing
+        # HISTORY_LEN holds at most HISTORY_LEN + 1 entries): per operator the scenes' times
+        # and hand positions (m) and the frames' times and plans (m), with their lengths.
+        cap = HISTORY_LEN + 1
+        self._hist = (
+            np.zeros((n, cap)), np.zeros((n, cap, 2, 3)), np.zeros(n, dtype=np.int64),
+            np.zeros((n, cap)), np.zeros((n, cap, 2, 3)), np.zeros(n, dtype=np.int64),
+        )  # fmt: skip
+        self._delay = np.zeros(n)
 
     def _field(self, name: str) -> np.ndarray:
         """The (N, ...) view of field ``name`` in the float or the bool rows."""
@@ -278,115 +298,82 @@ class OperatorBatch:
         self.limit[k] = c.correction_limit_m
         self.amp_rad[k] = c.tremor_amp_rad
         self._buttons[k] = None
+        self._delay[k] = op.delay
+        st, sh, sn, pt, pv, pn = self._hist
+        sn[k], pn[k] = len(op._history), len(op._plan_hist)
+        st[k, : sn[k]] = op._history_t
+        sh[k, : sn[k]] = [scene.hand_pos for scene in op._history]
+        pt[k, : pn[k]] = op._plan_hist_t
+        if pn[k]:
+            pv[k, : pn[k]] = op._plan_hist
         (lat_lo, lat_hi), j = c.latency_s, c.timestamp_jitter_s
         self._timing[k] = _Timing(op.rng.random, lat_lo, lat_hi - lat_lo, -j, j - -j, op.dt)
 
     def poll(
-        self, slots: Sequence[int], t: Sequence[float], scenes: Sequence[SceneState]
+        self,
+        slots: Sequence[int],
+        t: Sequence[float],
+        scenes: Sequence[SceneState],
+        hand_pos: np.ndarray | None = None,
     ) -> PolledFrames:
         """``ScriptedOperator.poll`` of operators ``slots`` at control times ``t`` (per slot, s)
-        seeing ``scenes`` (one per slot); rows outside ``slots`` report no frame.
+        seeing ``scenes`` (one per slot; ``hand_pos`` (M, 2, 3) m, if given, is their hand
+        positions stacked); rows outside ``slots`` report no frame.
 
-        ``observe_scene``, ``frame_due`` and ``end_frame`` are inlined (the same history
-        updates, the same draws in the same order: ``test_vector_operators``)."""
+        ``observe_scene``, ``frame_due``, ``begin_frame`` and ``end_frame`` are inlined (the
+        same history updates, the same draws in the same order: ``test_vector_operators``)."""
         n, ops, timing = len(self.ops), self.ops, self._timing
         count = [0] * n
         events: list[list[str]] = [[] for _ in range(n)]
-        due, t_due = [], []
+        due, t_due, scene_t = [], [], []
         for k, tk, scene in zip(slots, t, scenes, strict=True):
             op = ops[k]
             hist, hist_t = op._history, op._history_t
             hist.append(scene)
             hist_t.append(scene.t)
+            scene_t.append(scene.t)
             if len(hist) > HISTORY_LEN:
                 del hist[: HISTORY_LEN // 2], hist_t[: HISTORY_LEN // 2]
             tm = timing[k]
             if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
                 due.append(k)
                 t_due.append(tk)
-        while due:
-            self._frame(due)
-            later, t_later = [], []
+        if hand_pos is None:
+            hand_pos = np.array([scene.hand_pos for scene in scenes]).reshape(-1, 2, 3)
+        h = self._hist
+        append_rows(h[0], h[1], h[2], np.asarray(slots, dtype=np.int64),
+                    np.array(scene_t), hand_pos, HISTORY_LEN)  # fmt: skip
+        while due:  # a round of frames: every operator with one due, then again
+            later, t_later, t_frame = [], [], []
             for k, tk in zip(due, t_due, strict=True):
                 op, tm = ops[k], timing[k]
+                op.t = op._next_frame_t  # begin_frame, then the script's step
+                t_frame.append(op.t)
+                op.seq += 1
+                if not op.finished:
+                    try:
+                        next(op._script)
+                    except StopIteration:
+                        op.finished = True
                 count[k] += 1
                 if op.pressed:
                     self._press(k, op.pressed, events[k])
                 else:  # what _press does with nothing pressed: no edge
                     self._buttons[k] = _NO_BUTTONS
+                # end_frame: its draws follow the script's in the operator's own generator
                 op._next_frame_t += tm.dt + (tm.jit_lo + tm.jit_span * tm.random())
                 if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
                     later.append(k)
                     t_later.append(tk)
+            # The rest of the round's frames in one compiled call: record_plan, the visual
+            # correction, the controller drive (the arithmetic of correct and drive_rows).
+            # While bound, an operator's plan history is its rows of the batch's, not its list.
+            frame_round(
+                self._f, self._b, np.array(due), np.array(t_frame), self._delay, self._hist,
+                HISTORY_LEN, _KERNEL_COLS,
+            )  # fmt: skip
             due, t_due = later, t_later
         return self._newest(np.array(count, dtype=np.int64), events)
-
-    def _frame(self, due: list[int]) -> None:
-        """One frame of operators ``due``: their scripts in turn (``begin_frame``, inlined), the
-        plan history (``record_plan``), then the visual correction and the controller drive
-        batched on one gather of their rows."""
-        ops = self.ops
-        for k in due:
-            op = ops[k]
-            op.t = op._next_frame_t
-            op.seq += 1
-            if not op.finished:
-                try:
-                    next(op._script)
-                except StopIteration:
-                    op.finished = True
-        idx = np.array(due)
-        g = self._f[idx]  # (M, ·): every float field after the scripts' step
-        pcs = g[:, _PLAN_CORR_SENT].reshape(-1, 3, 2, 3)  # plan, correction, sent (views of g)
-        for k, plan in zip(due, pcs[:, 0].copy(), strict=True):
-            op = ops[k]
-            op._plan_hist.append(plan)
-            op._plan_hist_t.append(op.t)
-            if len(op._plan_hist) > HISTORY_LEN:
-                del op._plan_hist[: HISTORY_LEN // 2], op._plan_hist_t[: HISTORY_LEN // 2]
-        self._correct(due, idx, g, pcs)
-        quats = g[:, _QUATS].reshape(-1, 2, 2, 4)  # plan, sent
-        r = self.rows
-        state = DriveState(
-            pcs[:, 0], quats[:, 0], pcs[:, 1], pcs[:, 2], quats[:, 1], g[:, _COL["grip"]],
-            g[:, _COL["ctrl_pos"]].reshape(-1, 2, 3), g[:, _COL["ctrl_quat"]].reshape(-1, 2, 4),
-        )  # fmt: skip
-        dest = DriveState(
-            r["plan_pos"], r["plan_quat"], r["correction"], r["_sent_pos"], r["_sent_quat"],
-            r["grip"], r["ctrl_pos"], r["ctrl_quat"],
-        )  # fmt: skip
-        drive_rows(state, idx, dest)
-
-    def _correct(self, due: list[int], idx: np.ndarray, g: np.ndarray, pcs: np.ndarray) -> None:
-        """The visual correction of the operators ``due`` (rows ``idx``) whose arms correct,
-        into their rows and into the gathered ``g`` / its (M, 3, 2, 3) view ``pcs``; the two
-        history look-ups of ``correction_inputs`` inlined."""
-        b = self._b[idx]
-        active = b[:, _BCOL["_correcting"]] & b[:, _BCOL["engaged_belief"]]
-        sel = np.logical_or.reduce(active, axis=1)
-        if not sel.any():
-            return
-        where = sel.nonzero()[0]
-        ops = self.ops
-        planned, seen = [], []
-        for i in where.tolist():
-            op = ops[due[i]]
-            scene = op._history[max(bisect_right(op._history_t, op.t - op.delay) - 1, 0)]
-            j = bisect_right(op._plan_hist_t, scene.t)
-            planned.append(op._plan_hist[max(j - 1, 0)])
-            seen.append(scene.hand_pos)
-        gs = g[where]
-        new = correct(
-            pcs[where, 1],
-            active[where],
-            np.concatenate(planned).reshape(-1, 2, 3),  # np.stack's copy, without its calls
-            np.concatenate(seen).reshape(-1, 2, 3),
-            gs[:, _COL["gain"].start],
-            gs[:, _COL["dt"].start],
-            gs[:, _COL["limit"].start],
-        )
-        pcs[where, 1] = new
-        self.rows["correction"][idx[where]] = new
 
     def _press(self, k: int, pressed: set[str], events: list[str]) -> None:
         """Button edges of operator k's frame (``ButtonEdges`` on its frames), as episode
@@ -408,17 +395,10 @@ class OperatorBatch:
         )  # fmt: skip
         has = count.nonzero()[0]
         if has.size:
-            g = self._f[has]
             t = np.array([self.ops[k].t for k in has.tolist()])
-            tremor = tuple(g[:, _COL[f]].reshape(-1, 2, 3) for f in _TREMOR)
-            ctrl_pos = g[:, _COL["ctrl_pos"]].reshape(-1, 2, 3)
-            ctrl_quat = g[:, _COL["ctrl_quat"]].reshape(-1, 2, 4)
-            pos, quat = emit(ctrl_pos, ctrl_quat, t, tremor, g[:, _COL["amp_rad"].start])
-            out.device_time[has] = t
-            out.pos[has] = pos
-            out.quat[has] = quat
-            out.grip[has] = g[:, _COL["grip"]]
-            out.trigger[has] = g[:, _COL["trigger"]]
+            emit_rows(self._f, has, t, _KERNEL_COLS, (
+                out.device_time, out.pos, out.quat, out.grip, out.trigger,
+            ))  # fmt: skip
         return out
 
 

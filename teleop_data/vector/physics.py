@@ -6,6 +6,9 @@ per control tick and simulation the same PD set-up (the PD actuators' integrator
 the target ramp), the same palm forces ``Jᵀ F`` from the kinematics of the previous substep, the
 same five ``mj_step``s; a batch is bit-identical to a loop over ``MjData``, so with nominal
 parameters each row follows a ``TeleopSim`` exactly (``tests/teleop_data/test_vec_env.py``).
+A tick with nothing to do between its substeps (no late command, no palm force, no τ_ff) is one
+``Batch.step(nstep=5)``; the tick's mean motor torque then comes from joint-actuator-force
+sensors with a five-sample history (:class:`TorqueHistory`), the substeps' own values.
 
 Episode resets go through a scratch :class:`TeleopSim` (the very reset code of the single
 environment: layout, home pose, force profiles), whose state and per-episode model fields are
@@ -23,10 +26,19 @@ from mujoco.batch import Batch
 
 from teleop_data.forces import ForceConfig, ForceProfile
 from teleop_data.randomization import RandomizationConfig
-from teleop_data.robot import CONTROL_DT, GRIPPER_OPEN_M, HOME_Q, TORQUE_LIMITS, RobotIndex
+from teleop_data.robot import (
+    ARM_JOINTS,
+    CONTROL_DT,
+    GRIPPER_OPEN_M,
+    HOME_Q,
+    TORQUE_LIMITS,
+    RobotIndex,
+)
 from teleop_data.safety import ArmInertia, SafetyConfig, bound_feedforward
 from teleop_data.sim import TeleopSim
+from teleop_data.vector.kernels import history_mean, tick_command
 
+_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 _STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "mocap_pos", "mocap_quat")
 _EPISODE_MODEL_FIELDS = ("body_pos", "geom_pos", "dof_frictionloss")
 """Model fields the tasks' resets write (layout, door resistance)."""
@@ -91,6 +103,57 @@ def _add_contact_sensors(spec: mujoco.MjSpec, task: str) -> list[str]:
     return names
 
 
+def _add_torque_sensors(spec: mujoco.MjSpec, nsample: int) -> list[str]:
+    """A joint-actuator-force sensor per arm joint with a history of ``nsample`` samples: after
+    a tick of ``nsample`` substeps stepped in one call, the history holds each substep's
+    ``qfrc_actuator`` of the arm dofs (the sensor copies it), from which the tick's mean motor
+    torque is summed in substep order as ``TeleopSim`` sums it."""
+    names = []
+    for joint in ARM_JOINTS:
+        name = f"tau_{joint}"
+        spec.add_sensor(
+            name=name,
+            type=mujoco.mjtSensor.mjSENS_JOINTACTFRC,
+            objtype=mujoco.mjtObj.mjOBJ_JOINT,
+            objname=joint,
+            nsample=nsample,
+        )
+        names.append(name)
+    return names
+
+
+class TorqueHistory:
+    """The (n, 14) mean arm motor torque over the last ``nsample`` substeps, N·m, read from the
+    torque sensors' ring buffers in a batch's ``history`` (n, nhistory) rows.
+
+    A sensor's buffer at ``sensor_historyadr`` is [·, cursor, ``nsample`` times, ``nsample``
+    values]; the cursor is the newest sample's slot, so the oldest is the slot after it. Only
+    ``mj_step`` writes the buffers (not ``mj_forward``), and a :class:`BatchScene` steps all
+    its rows together, so every row and sensor has the same cursor: one gather serves all."""
+
+    def __init__(self, model: mujoco.MjModel, sensors: list[str], history: np.ndarray) -> None:
+        ids = np.array([model.sensor(name).id for name in sensors])
+        ns = int(model.sensor_history[ids[0], 0])
+        adr = model.sensor_historyadr[ids]
+        self.nsample = ns
+        self._history = history
+        self._cursors = adr + 1
+        values = adr[:, None] + 2 + ns + np.arange(ns)  # (14, ns): the value slots
+        # Per cursor c, the value columns oldest first: (ns, 14).
+        self._oldest_first = [
+            np.ascontiguousarray(values[:, (c + 1 + np.arange(ns)) % ns].T, dtype=np.int64)
+            for c in range(ns)
+        ]
+
+    def mean(self) -> np.ndarray:
+        h = self._history
+        cursor = h[:, self._cursors]
+        c = int(cursor[0, 0])
+        if not (cursor == c).all():
+            raise RuntimeError(f"torque sensor histories out of step: cursors {cursor.tolist()}")
+        return history_mean(h, self._oldest_first[c])  # summed as TeleopSim sums them
+
+
 class BatchScene:
     """``n`` simulations of one task's scene.
 
@@ -117,10 +180,11 @@ class BatchScene:
         self.scratch = TeleopSim(task, force=force)
         spec = self.scratch.spec.copy()
         self._touch = _add_contact_sensors(spec, task)
+        self.substeps = self.scratch.substeps
+        torque_sensors = _add_torque_sensors(spec, self.substeps)
         self.model = spec.compile()
         m = self.model
         self.index = RobotIndex.from_model(m)
-        self.substeps = self.scratch.substeps
         self.h = float(m.opt.timestep)
         self.kp0, self.kd0 = self.scratch.kp.copy(), self.scratch.kd.copy()
         self.batch = Batch(m, n, nthread=nthread, persistent=True)
@@ -129,7 +193,7 @@ class BatchScene:
         self.qpos, self.qvel = self._state["qpos"], self._state["qvel"]
         self.act, self.ctrl = self._state["act"], self._state["ctrl"]
         self.qfrc_applied = b.bind("qfrc_applied")
-        self.qfrc_actuator = b.bind("qfrc_actuator")
+        self._torque = TorqueHistory(m, torque_sensors, b.bind("history"))
         self.site_xpos = b.bind("site_xpos")
         self.site_xmat = b.bind("site_xmat")
         self.sensordata = b.bind("sensordata")
@@ -162,6 +226,13 @@ class BatchScene:
         self.torso_pos = self.scratch._torso_pos.copy()
         self.torso_rt = self.scratch._torso_rt.copy()
         self._chains = self._palm_chains()
+        ix = self.index
+        self._ix_command = tuple(
+            np.ascontiguousarray(a, dtype=np.int64)
+            for a in (ix.act_state, ix.act_pd, ix.act_ff, ix.fingers)
+        )
+        self.whole_ticks = 0
+        """Ticks stepped in one call (nothing to run between their substeps)."""
         self._alloc_rows(n)
 
     # ----------------------------------------------------------------------------- set-up
@@ -236,7 +307,7 @@ class BatchScene:
             rows.tolist(), seeds, alphas.tolist(), param_rngs, strict=True
         ):
             out.append(self._reset_row(r, seed, alpha, prng))
-        self.batch.forward(rows, stage=int(mujoco.mjtStage.mjSTAGE_POS))
+        self.batch.forward(rows, stage=_VEL)
         return out
 
     def _reset_row(
@@ -325,25 +396,45 @@ class BatchScene:
         """One control tick for every row: joint targets (n, 14) rad, feed-forward torques
         (n, 14) N·m, gripper closures (n, 2) in [0, 1], all already safe. Returns the mean
         motor torque over the tick (n, 14) N·m."""
-        ix = self.index
-        rate = (q_target - self.prev_target) / CONTROL_DT
-        opening = GRIPPER_OPEN_M * (1.0 - np.clip(grippers, 0.0, 1.0))
-        self.ctrl[:, ix.fingers.ravel()] = np.repeat(opening, 2, axis=1)
         forces_on = bool(self._forces_on.any())
         any_delay = bool(self.latency.any())
         start = self.prev_target
-        full = np.flatnonzero(self.latency >= self.substeps)
-        if full.size:
-            # A whole period late: last tick's command starts now, this one waits a tick.
-            self._write_command(full, *(x[full] for x in self._late))
-            for x, v in zip(self._late, (start, rate, tau_ff), strict=True):
-                x[full] = v[full]
-        acc = np.zeros((self.n, self.model.nv))
+        if not (any_delay or forces_on or tau_ff.any()):
+            # Nothing to do between substeps (no late command, no palm force, no τ_ff to
+            # bound): the commands in one compiled call, the whole tick in one batch call
+            # (docs/design.md, "Fourth round").
+            tick_command(
+                q_target, start, grippers, tau_ff, self.kd, CONTROL_DT, GRIPPER_OPEN_M,
+                self._ix_command, self.act, self.ctrl, self._cur_tau, self._cur_rate,
+            )  # fmt: skip
+            self.batch.step(nstep=self.substeps, stage=_VEL)
+            self.whole_ticks += 1
+        else:
+            ix = self.index
+            rate = (q_target - start) / CONTROL_DT
+            opening = GRIPPER_OPEN_M * (1.0 - np.clip(grippers, 0.0, 1.0))
+            self.ctrl[:, ix.fingers.ravel()] = np.repeat(opening, 2, axis=1)
+            full = np.flatnonzero(self.latency >= self.substeps)
+            if full.size:
+                # A whole period late: last tick's command starts now, this one waits a tick.
+                self._write_command(full, *(x[full] for x in self._late))
+                for x, v in zip(self._late, (start, rate, tau_ff), strict=True):
+                    x[full] = v[full]
+            self._substeps(start, rate, tau_ff, any_delay, forces_on)
+        self.prev_target = q_target.copy()
+        self.t += CONTROL_DT
+        return self._torque.mean()
+
+    def _substeps(
+        self, start: np.ndarray, rate: np.ndarray, tau_ff: np.ndarray, delay: bool, forces: bool
+    ) -> None:
+        """The tick's substeps one call each, with what runs between them: late commands, the
+        τ_ff speed bound and the palm forces."""
         inv_inertia = None
         for s in range(self.substeps):
             # The command reaches row r's motors at substep latency[r] (0: at once); until
             # then that row's previous command keeps ramping.
-            if not any_delay:
+            if not delay:
                 if s == 0:
                     self._write_command(slice(None), start, rate, tau_ff)
             else:
@@ -354,14 +445,13 @@ class BatchScene:
                 if inv_inertia is None:  # at the tick's start: its pose, for its substeps
                     inv_inertia = self._arm_inertia.inverse(self.mass_matrix)
                 self._bound_feedforward(inv_inertia)
-            if forces_on:
+            if forces:
                 self._apply_forces(self.t + s * self.h)
+            # The last substep ends with mj_step1's stages at the new state (kinematics and
+            # sensors for the readers); the batch continues the next tick's first step from
+            # them, so they cost nothing extra (docs/design.md, "Fourth round").
             last = s == self.substeps - 1
-            self.batch.step(stage=int(mujoco.mjtStage.mjSTAGE_POS) if last else 0)
-            acc += self.qfrc_actuator
-        self.prev_target = q_target.copy()
-        self.t += CONTROL_DT
-        return acc[:, ix.dof] / self.substeps
+            self.batch.step(stage=_VEL if last else 0)
 
     def _write_command(self, rows, prev: np.ndarray, rate: np.ndarray, tau: np.ndarray) -> None:
         """The PD command of ``rows``: ramp from ``prev`` (rad) at ``rate`` (rad/s), feed-forward

@@ -18,8 +18,8 @@ from teleop_data.tasks import ObjectView
 from teleop_data.tasks import bimanual_insert as bi
 from teleop_data.tasks import door as dr
 from teleop_data.tasks import pick_place as pp
+from teleop_data.vector.kernels import mat2quat, quat2mat
 from teleop_data.vector.physics import BatchScene
-from teleop_data.vector.spatial import mat2quat, quat2mat
 
 if TYPE_CHECKING:
     from teleop_data.vec_env import G1TeleopVecEnv
@@ -48,8 +48,9 @@ class TaskReader:
         self._obj_quat = np.zeros((scene.n, 4))
 
     # ------------------------------------------------------------------ per tick
-    def read(self, env: G1TeleopVecEnv, slots: np.ndarray) -> None:
-        """Fill the env's per-slot arrays for this group's ``slots`` from the batch."""
+    def read(self, env: G1TeleopVecEnv, slots: np.ndarray | slice) -> None:
+        """Fill the env's per-slot arrays for this group's ``slots`` (its slot indices, or a
+        slice that selects them) from the batch."""
         sc, ix = self.scene, self.scene.index
         self._rt, self._tp = sc.torso_rt, sc.torso_pos
         q, qd = sc.joint_state()

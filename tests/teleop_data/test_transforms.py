@@ -213,3 +213,15 @@ def test_basis_axis_quat_and_float_product_match_the_array_functions():
             assert _bits(basis_axis_quat(i, angle)) == _bits(axis_angle_to_quat(axis, angle))
     for a, b in zip(_random_quats(300, 5), _random_quats(300, 6), strict=True):
         assert _bits(quat_mul_floats(a.tolist(), b.tolist())) == _bits(quat_mul(a, b))
+
+
+def test_math_trig_is_numpys_float64_trig() -> None:
+    """The scripted operators take sines and cosines of Python floats with ``math`` (libm),
+    where the numpy they replaced gave the same doubles: numpy's float64 sin / cos call libm.
+    Were a numpy build to use its own (SIMD) ones, this says so before any trajectory does."""
+    import math
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-4.0, 4.0, 20000), rng.uniform(-400.0, 400.0, 5000)])
+    assert np.sin(x).tolist() == [math.sin(v) for v in x.tolist()]
+    assert np.cos(x).tolist() == [math.cos(v) for v in x.tolist()]

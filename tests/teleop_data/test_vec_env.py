@@ -58,12 +58,14 @@ def _reference(task: str, seed: int, ticks: int, force: float):
     return actions, observations, rewards, infos
 
 
+@pytest.mark.parametrize("force", [6.0, 0.0])
 @pytest.mark.parametrize("task", TASKS)
-def test_vec_env_reproduces_the_single_env(task):
+def test_vec_env_reproduces_the_single_env(task, force):
     """Two slots, seeds s and s+1, IK actions recorded on G1TeleopEnv: every observation
     bit-identical (float32), joint state, torques, wrench, reward bit-identical (float64),
-    the palm poses within 1e-12."""
-    seed, force = 21, 6.0
+    the palm poses within 1e-12. With palm forces the substeps run one call each; without
+    them (and no τ_ff) each tick is one call, its torques read from the sensor history."""
+    seed = 21
     refs = [_reference(task, seed + k, TICKS, force) for k in range(2)]
     venv = G1TeleopVecEnv(num_envs=2, tasks=task, force=force, nthread=1)
     obs, info = venv.reset(seed=seed)
@@ -86,8 +88,12 @@ def test_vec_env_reproduces_the_single_env(task):
                 float(np.abs(info[PRIV_HAND_POSE][k] - ref_info[t + 1][PRIV_HAND_POSE]).max()),
             )
     assert worst_pose <= HAND_POSE_TOL
-    assert np.abs(info[PRIV_WRENCH]).max() > 0.5  # the forces were on
-    assert info["active"].any()  # and the operator had engaged
+    assert info["active"].any()  # the operator had engaged
+    whole = venv._groups[0][2].whole_ticks
+    if force:
+        assert np.abs(info[PRIV_WRENCH]).max() > 0.5 and whole == 0  # the forces were on
+    else:
+        assert not info[PRIV_WRENCH].any() and whole == TICKS  # every tick in one call
 
 
 def test_box_touch_sensor_matches_the_contact_list():
@@ -143,6 +149,14 @@ def test_autoreset_gives_the_final_observation_and_truncates(monkeypatch):
     fresh, _ = single.reset(seed=new_seed)
     for key, v in obs.items():
         np.testing.assert_array_equal(v[0], fresh[key], err_msg=key)
+    # And the new episode's physics goes on as the single env's (the batch continues its
+    # steps from the reset rows' own stages, not the ended episode's).
+    hold = np.concatenate([single.sim.joint_state()[0], np.zeros(14)])
+    for t in range(10):
+        ref_obs = single.step(hold)[0]
+        obs = venv.step(hold[None])[0]
+        for key, v in obs.items():
+            np.testing.assert_array_equal(v[0], ref_obs[key], err_msg=f"{key} t={t}")
 
 
 def test_seeds_reproduce_across_autoresets(monkeypatch):
