@@ -120,6 +120,13 @@ def quat_angle(a: Array, b: Array) -> float:
     return 2.0 * float(np.arctan2(np.linalg.norm(r[1:]), abs(r[0])))
 
 
+def norm3(x: float, y: float, z: float) -> float:
+    """:func:`vec_norm` of a 3-vector given as floats: ``sqrt`` of the squares summed in index
+    order, the doubles numpy's ``v·v`` gives for such short vectors (tested), without building
+    an array."""
+    return math.sqrt(x * x + y * y + z * z)
+
+
 def vec_norm(v: Array) -> float:
     """``np.linalg.norm`` of a float vector (or matrix: Frobenius), bit for bit: numpy computes
     it as ``sqrt(v·v)`` with ``ndarray.dot``, which this calls directly, skipping the wrapper
@@ -147,10 +154,14 @@ def slerp_path(a: Array, b: Array) -> Callable[[float], Array]:
     if d > 0.9995:
 
         def lerp(t: float) -> Array:
-            q = np.array(
-                [aw + t * (bw - aw), ax + t * (bx - ax), ay + t * (by - ay), az + t * (bz - az)]
+            qw, qx, qy, qz = (
+                aw + t * (bw - aw),
+                ax + t * (bx - ax),
+                ay + t * (by - ay),
+                az + t * (bz - az),
             )
-            return q / vec_norm(q)
+            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # vec_norm's doubles (tested)
+            return np.array([qw / n, qx / n, qy / n, qz / n])
 
         return lerp
     th = math.acos(d)

@@ -27,6 +27,7 @@ from teleop_data.sim import SceneState
 from teleop_data.transforms import (
     R_ZUP_FROM_YUP,
     basis_axis_quat,
+    norm3,
     quat_angle,
     quat_conj,
     quat_mul,
@@ -106,6 +107,12 @@ def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     """``rng.uniform(lo, hi)`` bit for bit (numpy computes ``lo + (hi - lo) * u`` from one
     ``random()`` draw), at a third of its call overhead: it runs several times per frame."""
     return lo + (hi - lo) * rng.random()
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> float:
+    """``vec_norm(a - b)`` of two 3-vectors (m), in Python floats (the same doubles)."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    return norm3(a0 - b0, a1 - b1, a2 - b2)
 
 
 def min_jerk(s: float) -> float:
@@ -406,7 +413,7 @@ class ScriptedOperator:
         t_end = self.t + max_time
         while self.t < t_end:
             seen = self.see()
-            if all(vec_norm(seen.hand_pos[k] - self.plan_pos[k]) < tol for k in arms):
+            if all(_distance(seen.hand_pos[k], self.plan_pos[k]) < tol for k in arms):
                 break
             yield
 
@@ -425,11 +432,13 @@ class ScriptedOperator:
             if until(seen):
                 return True
             for k, (gp, gq) in goal(seen, self.t - t0).items():
-                step = gp - self.plan_pos[k]
-                n = vec_norm(step)
+                # In Python floats, numpy's doubles: step = goal − plan, its norm, step *= f,
+                # plan + step.
+                (g0, g1, g2), (p0, p1, p2) = gp.tolist(), self.plan_pos[k].tolist()
+                s0, s1, s2 = g0 - p0, g1 - p1, g2 - p2
+                n = norm3(s0, s1, s2)
                 lim = max_speed * self.dt
-                (s0, s1, s2), (p0, p1, p2) = step.tolist(), self.plan_pos[k].tolist()
-                if n > lim:  # in Python floats: numpy's step *= f, plan + step
+                if n > lim:
                     f = lim / n
                     s0, s1, s2 = s0 * f, s1 * f, s2 * f
                 self.plan_pos[k] = (p0 + s0, p1 + s1, p2 + s2)

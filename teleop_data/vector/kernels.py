@@ -40,8 +40,8 @@ _R = np.ascontiguousarray(R_ZUP_FROM_YUP, dtype=np.float64)
 _RT = np.ascontiguousarray(R_ZUP_FROM_YUP.T, dtype=np.float64)
 _QT = np.ascontiguousarray(_QUAT_ZUP_FROM_YUP.T, dtype=np.float64)
 
-# Indices into the ``cols`` argument of frame_round: the start column of each field in a packed
-# float row (``operators._FLOAT_LAYOUT``) and, last two, in a packed bool row.
+# Indices into the ``cols`` argument of the operator kernels: the start column of each field in
+# a packed float row (``operators._FLOAT_LAYOUT``); CORRECTING and ENGAGED index a packed bool row.
 PLAN_POS, CORRECTION, SENT_POS, PLAN_QUAT, SENT_QUAT, CTRL_POS, CTRL_QUAT = range(7)
 GRIP, DT, GAIN, LIMIT, CORRECTING, ENGAGED = range(7, 13)
 TREMOR_F, TREMOR_A, TREMOR_PHASE, AMP_RAD, TRIGGER = range(13, 18)

@@ -225,3 +225,24 @@ def test_math_trig_is_numpys_float64_trig() -> None:
     x = np.concatenate([rng.uniform(-4.0, 4.0, 20000), rng.uniform(-400.0, 400.0, 5000)])
     assert np.sin(x).tolist() == [math.sin(v) for v in x.tolist()]
     assert np.cos(x).tolist() == [math.cos(v) for v in x.tolist()]
+
+
+def test_float_norms_are_numpys_short_dot_products() -> None:
+    """``norm3`` and the slerp's lerp take norms of 3- and 4-vectors in Python floats, squares
+    summed in index order, where ``vec_norm`` took ``sqrt(v·v)`` with numpy's dot: the same
+    doubles (numpy's dot of a short vector sums in order, without fused multiply-adds)."""
+    import math
+
+    from teleop_data.transforms import norm3, vec_norm
+
+    rng = np.random.default_rng(1)
+    scale = rng.choice([1e-4, 1.0, 40.0], size=(20000, 1))
+    for d in (3, 4):
+        for x in rng.normal(size=(20000, d)) * scale:
+            v = x.tolist()
+            sq = v[0] * v[0]
+            for c in v[1:]:  # in order (builtin sum() compensates since Python 3.12)
+                sq = sq + c * c
+            assert math.sqrt(sq) == vec_norm(x)
+    for x in rng.normal(size=(5000, 3)):
+        assert norm3(*x.tolist()) == vec_norm(x)
