@@ -140,45 +140,60 @@ def quat_slerp(a: Array, b: Array, t: float) -> Array:
     return slerp_path(a, b)(t)
 
 
+def quat_slerp_floats(a: Sequence[float], b: Sequence[float], t: float) -> list[float]:
+    """:func:`quat_slerp` of two wxyz quaternions given as 4 floats each, as 4 floats (the
+    same doubles, without the arrays: the door operator's ``track`` slerps every frame)."""
+    aw, ax, ay, az, bw, bx, by, bz, d = _short_arc(a, b)
+    if d > _LERP_DOT:
+        return _lerp(aw, ax, ay, az, bw, bx, by, bz, t)
+    th = math.acos(d)
+    return _arc(aw, ax, ay, az, bw, bx, by, bz, th, math.sin(th), t)
+
+
+_LERP_DOT = 0.9995
+"""Above this |a·b| the slerp is a normalised lerp (the arc's sine would lose precision)."""
+
+
+def _short_arc(a: Sequence[float], b: Sequence[float]) -> tuple[float, ...]:
+    """The 8 components and the dot product, ``b`` negated if that is the shorter way round
+    (q and -q are the same rotation)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    d = aw * bw + ax * bx + ay * by + az * bz
+    if d < 0.0:
+        bw, bx, by, bz, d = -bw, -bx, -by, -bz, -d
+    return aw, ax, ay, az, bw, bx, by, bz, d
+
+
+def _lerp(aw, ax, ay, az, bw, bx, by, bz, t: float) -> list[float]:
+    qw, qx, qy, qz = aw + t * (bw - aw), ax + t * (bx - ax), ay + t * (by - ay), az + t * (bz - az)
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # vec_norm's doubles (tested)
+    return [qw / n, qx / n, qy / n, qz / n]
+
+
+def _arc(aw, ax, ay, az, bw, bx, by, bz, th: float, st: float, t: float) -> list[float]:
+    s0, s1 = math.sin((1 - t) * th), math.sin(t * th)
+    return [
+        (s0 * aw + s1 * bw) / st,
+        (s0 * ax + s1 * bx) / st,
+        (s0 * ay + s1 * by) / st,
+        (s0 * az + s1 * bz) / st,
+    ]
+
+
 def slerp_path(a: Array, b: Array) -> Callable[[float], Array]:
     """``t ↦ quat_slerp(a, b, t)`` with the part that does not depend on t (the short-arc
     flip, the angle and its sine) done once: a minimum-jerk segment evaluates one path at
     every frame."""
     # Python floats, in the order numpy's dot, norm, arccos and sin give (the same doubles: the
     # scripted operator calls this every frame, where numpy's per-call cost dominated).
-    aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
-    bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
-    d = aw * bw + ax * bx + ay * by + az * bz
-    if d < 0.0:  # q and -q are the same rotation: take the short way round
-        bw, bx, by, bz, d = -bw, -bx, -by, -bz, -d
-    if d > 0.9995:
-
-        def lerp(t: float) -> Array:
-            qw, qx, qy, qz = (
-                aw + t * (bw - aw),
-                ax + t * (bx - ax),
-                ay + t * (by - ay),
-                az + t * (bz - az),
-            )
-            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # vec_norm's doubles (tested)
-            return np.array([qw / n, qx / n, qy / n, qz / n])
-
-        return lerp
+    c = _short_arc(np.asarray(a, dtype=float).tolist(), np.asarray(b, dtype=float).tolist())
+    aw, ax, ay, az, bw, bx, by, bz, d = c
+    if d > _LERP_DOT:
+        return lambda t: np.array(_lerp(aw, ax, ay, az, bw, bx, by, bz, t))
     th = math.acos(d)
     st = math.sin(th)
-
-    def arc(t: float) -> Array:
-        s0, s1 = math.sin((1 - t) * th), math.sin(t * th)
-        return np.array(
-            [
-                (s0 * aw + s1 * bw) / st,
-                (s0 * ax + s1 * bx) / st,
-                (s0 * ay + s1 * by) / st,
-                (s0 * az + s1 * bz) / st,
-            ]
-        )
-
-    return arc
+    return lambda t: np.array(_arc(aw, ax, ay, az, bw, bx, by, bz, th, st, t))
 
 
 def axis_angle_to_quat(axis: Array, angle: float) -> Array:

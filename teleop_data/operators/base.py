@@ -33,7 +33,7 @@ from teleop_data.transforms import (
     quat_mul,
     quat_mul_floats,
     quat_normalize,
-    quat_slerp,
+    quat_slerp_floats,
     slerp_path,
     vec_norm,
 )
@@ -442,7 +442,9 @@ class ScriptedOperator:
                     f = lim / n
                     s0, s1, s2 = s0 * f, s1 * f, s2 * f
                 self.plan_pos[k] = (p0 + s0, p1 + s1, p2 + s2)
-                self.plan_quat[k] = quat_slerp(self.plan_quat[k], gq, min(1.0, 3.0 * self.dt))
+                self.plan_quat[k] = quat_slerp_floats(
+                    self.plan_quat[k].tolist(), gq.tolist(), min(1.0, 3.0 * self.dt)
+                )
             yield
         return False
 

@@ -246,3 +246,23 @@ def test_float_norms_are_numpys_short_dot_products() -> None:
             assert math.sqrt(sq) == vec_norm(x)
     for x in rng.normal(size=(5000, 3)):
         assert norm3(*x.tolist()) == vec_norm(x)
+
+
+def test_quat_slerp_floats_is_quat_slerp() -> None:
+    """Both branches (lerp near a·b = ±1, the arc otherwise) and the short-way flip."""
+    from teleop_data.transforms import quat_slerp, quat_slerp_floats
+
+    rng = np.random.default_rng(2)
+    seen = {"lerp": 0, "arc": 0, "flip": 0}
+    for _ in range(3000):
+        a = rng.normal(size=4)
+        a /= np.linalg.norm(a)
+        b = a + rng.normal(size=4) * rng.choice([1e-3, 0.3, 3.0])
+        b *= rng.choice([1.0, -1.0]) / np.linalg.norm(b)
+        t = float(rng.uniform(0.0, 1.0))
+        got = quat_slerp_floats(a.tolist(), b.tolist(), t)
+        assert _bits(got) == _bits(quat_slerp(a, b, t))
+        d = float(a @ b)
+        seen["flip"] += d < 0
+        seen["lerp" if abs(d) > 0.9995 else "arc"] += 1
+    assert min(seen.values()) > 100
