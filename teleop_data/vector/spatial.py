@@ -1,5 +1,6 @@
 """Rotations over a leading batch axis, as MuJoCo's ``mju_quat2Mat`` / ``mju_mat2Quat`` compute
-them one at a time (the batched environment's readers; tested against MuJoCo's functions)."""
+them one at a time (tested against MuJoCo's functions). The batched environment's readers run
+their compiled form (``kernels.mat2quat`` / ``quat2mat``, tested against these bit for bit)."""
 
 from __future__ import annotations
 
