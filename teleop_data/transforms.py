@@ -187,8 +187,9 @@ def slerp_path(a: Array, b: Array) -> Callable[[float], Array]:
     every frame."""
     # Python floats, in the order numpy's dot, norm, arccos and sin give (the same doubles: the
     # scripted operator calls this every frame, where numpy's per-call cost dominated).
-    c = _short_arc(np.asarray(a, dtype=float).tolist(), np.asarray(b, dtype=float).tolist())
-    aw, ax, ay, az, bw, bx, by, bz, d = c
+    aw, ax, ay, az, bw, bx, by, bz, d = _short_arc(
+        np.asarray(a, dtype=float).tolist(), np.asarray(b, dtype=float).tolist()
+    )
     if d > _LERP_DOT:
         return lambda t: np.array(_lerp(aw, ax, ay, az, bw, bx, by, bz, t))
     th = math.acos(d)

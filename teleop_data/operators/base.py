@@ -150,6 +150,11 @@ class ScriptedOperator:
         self.seq = 0
         self.t = scene.t  # operator (device) clock = sim clock; frames carry it as device_time
         self._next_frame_t = scene.t + self.dt
+        # The frame-timing draws are _uniform(lo, hi) = lo + (hi − lo)·random(), their spans
+        # computed once (the same doubles; they run several times per frame).
+        (lat_lo, lat_hi), j = c.latency_s, c.timestamp_jitter_s
+        self._latency = (lat_lo, lat_hi - lat_lo)
+        self._jitter = (-j, j - -j)
         self._history: list[SceneState] = [scene]
         self._history_t: list[float] = [scene.t]
         # Controller poses in the WebXR frame: hands held comfortably in front of the chest.
@@ -198,8 +203,8 @@ class ScriptedOperator:
 
     def frame_due(self, t: float) -> bool:
         """Whether the next frame has arrived by control time ``t`` (s); draws its latency."""
-        arrival = self._next_frame_t + _uniform(self.rng, *self.config.latency_s)
-        return not arrival > t
+        lo, span = self._latency
+        return not self._next_frame_t + (lo + span * self.rng.random()) > t
 
     def begin_frame(self) -> None:
         """Start the next frame: advance the clock and the script by one frame."""
@@ -213,8 +218,8 @@ class ScriptedOperator:
 
     def end_frame(self) -> None:
         """Schedule the frame after this one (rate plus timestamp jitter)."""
-        j = self.config.timestamp_jitter_s
-        self._next_frame_t += self.dt + _uniform(self.rng, -j, j)
+        lo, span = self._jitter
+        self._next_frame_t += self.dt + (lo + span * self.rng.random())
 
     # ------------------------------------------------------------------ perception
     def see(self) -> SceneState:

@@ -162,13 +162,12 @@ class InputGateBatch:
         self.t_fresh = np.zeros(n)
         self._stale_holds = np.zeros(n, dtype=bool)  # a batched tick since the layer last ran
         cfg = layers[0].config
-        self._lo, self._hi = np.array(cfg.workspace_lo), np.array(cfg.workspace_hi)
-        self._stale_s, self._qtol = cfg.stale_timeout_s, cfg.quat_norm_tol
-        self._max_jump = cfg.max_pos_jump_m
-        self._min_dot = math.cos(math.radians(cfg.max_rot_jump_deg) / 2.0)
+        # gate_common's thresholds: stale time s, quaternion norm tolerance, jump m, the
+        # rotation jump as a minimum |dot|, the workspace box (3,) m.
         self._limits = (
-            float(self._stale_s), float(self._qtol), float(self._max_jump), self._min_dot,
-            self._lo.astype(float), self._hi.astype(float),
+            float(cfg.stale_timeout_s), float(cfg.quat_norm_tol), float(cfg.max_pos_jump_m),
+            math.cos(math.radians(cfg.max_rot_jump_deg) / 2.0),
+            np.array(cfg.workspace_lo, dtype=float), np.array(cfg.workspace_hi, dtype=float),
         )  # fmt: skip
 
     def reset(self, k: int, q: np.ndarray, pos: np.ndarray, quat: np.ndarray, t: float) -> None:

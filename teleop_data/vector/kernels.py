@@ -10,7 +10,8 @@ round"). Each kernel here is one call over all rows:
 - :func:`emit_rows`: the newest frames' tremor and pose (numpy's ``np.sin`` between two calls);
 - :func:`clutch_common`, :func:`gate_common`: the clutch mapping and the input gate of the
   common ticks (the quaternion offset stays numpy's matmul, the norms CPython's ``hypot``);
-- :func:`tick_command`, :func:`history_mean`: the motor commands of a tick, its mean torque;
+- :func:`tick_rate`, :func:`command_rows`, :func:`history_mean`: a tick's ramp rates and
+  finger openings, the motor commands of any rows, the tick's mean torque;
 - :func:`mat2quat`, :func:`quat2mat`: the readers' rotations.
 
 Bit-exactness: every expression repeats its numpy or per-episode reference operation for
@@ -103,20 +104,6 @@ def _trimmed(times, values, k, n, limit):
         times[k, j] = times[k, j + half]
         values[k, j] = values[k, j + half]
     return n - half
-
-
-@_jit
-def _record_plans(f, idx, t_frame, plan_t, plan, plan_len, limit, cols):
-    """``record_plan`` of the operators ``idx`` at frame times ``t_frame`` (M,) s."""
-    c = cols[PLAN_POS]
-    for i in range(idx.shape[0]):
-        k = idx[i]
-        n = plan_len[k]
-        plan_t[k, n] = t_frame[i]
-        for a in range(2):
-            for e in range(3):
-                plan[k, n, a, e] = f[k, c + 3 * a + e]
-        plan_len[k] = _trimmed(plan_t, plan, k, n + 1, limit)
 
 
 @_jit
@@ -315,25 +302,15 @@ def emit_rows(
 
 # ----------------------------------------------------------------------------- physics
 @_jit
-def tick_command(q_target, prev, grippers, tau, kd, dt, open_m, ix, act, ctrl, cur_tau, cur_rate):
-    """A control tick's motor commands for every row, as ``BatchScene.step`` writes them when
-    the commands reach the motors at once: the ramp rate ``(q_target − prev) / dt`` (rad/s,
-    returned (n, 14)), the PD integrators' start ``prev``, the rate, the feed-forward
-    ``τ_ff + Kd · rate`` and the finger openings ``open_m · (1 − clip(grip, 0, 1))`` (m).
-    ``ix`` = (PD act slots (14,), PD actuators (14,), feed-forward actuators (14,), finger
-    actuators (2, 2))."""
-    act_state, act_pd, act_ff, fingers = ix
+def tick_rate(q_target, prev, grippers, dt, open_m, fingers, ctrl):
+    """A control tick's ramp rate ``(q_target − prev) / dt`` (n, 14) rad/s, returned, and its
+    finger openings ``open_m · (1 − clip(grip, 0, 1))`` (m) into ``ctrl`` at the finger
+    actuators ``fingers`` (2, 2), for every row."""
     n, nj = q_target.shape
     rate = np.empty((n, nj))
     for r in range(n):
         for j in range(nj):
-            v = (q_target[r, j] - prev[r, j]) / dt
-            rate[r, j] = v
-            act[r, act_state[j]] = prev[r, j]
-            ctrl[r, act_pd[j]] = v
-            ctrl[r, act_ff[j]] = tau[r, j] + kd[r, j] * v
-            cur_tau[r, j] = tau[r, j]
-            cur_rate[r, j] = v
+            rate[r, j] = (q_target[r, j] - prev[r, j]) / dt
         for a in range(2):
             g = grippers[r, a]
             if g < 0.0:
@@ -344,6 +321,22 @@ def tick_command(q_target, prev, grippers, tau, kd, dt, open_m, ix, act, ctrl, c
             ctrl[r, fingers[a, 0]] = opening
             ctrl[r, fingers[a, 1]] = opening
     return rate
+
+
+@_jit
+def command_rows(rows, prev, rate, tau, kd, ix, act, ctrl, cur_tau, cur_rate):
+    """``BatchScene._write_command`` of ``rows`` (M,): the PD integrators start at ``prev``
+    (M, 14) rad and ramp at ``rate`` (rad/s), the feed-forward motors get ``τ_ff + Kd · rate``
+    (N·m); ``ix`` = (PD act slots, PD actuators, feed-forward actuators), (14,) each."""
+    act_state, act_pd, act_ff = ix
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for j in range(prev.shape[1]):
+            act[r, act_state[j]] = prev[i, j]
+            ctrl[r, act_pd[j]] = rate[i, j]
+            ctrl[r, act_ff[j]] = tau[i, j] + kd[r, j] * rate[i, j]
+            cur_tau[r, j] = tau[i, j]
+            cur_rate[r, j] = rate[i, j]
 
 
 @_jit
@@ -364,20 +357,26 @@ def history_mean(history, columns):
 
 # ----------------------------------------------------------------------------- inputs
 @_jit
-def _clutch_front(rows, pos, quat, grip, engaged, locked, pos_offset, quat_offset, release, scale,
-                  rt, qt):  # fmt: skip
-    """The clutch mapping up to its one general product, for the arms that stay engaged:
-    ``robot_frame`` of their WebXR poses (the signed-permutation products summed in index
-    order, so exactly numpy's), their position targets and quaternion offsets gathered.
-    Returns (pairs (K, 3): slot position i, arm a, row k; q (K, 4); target positions (K, 3);
-    finite (K,) bool; offsets (K, 4, 4))."""
+def _clutch_front(rows, pos, quat, grip, engaged, locked, pos_offset, quat_offset, engage,
+                  release, scale, rt, qt):  # fmt: skip
+    """Which arms stay engaged and which stay released (``stay``, ``idle`` (M, 2)), and the
+    clutch mapping up to its one general product for those that stay engaged: ``robot_frame``
+    of their WebXR poses (the signed-permutation products summed in index order, so exactly
+    numpy's), their position targets and quaternion offsets gathered. Returns (stay, idle,
+    pairs (K, 3): slot position i, arm a, row k; q (K, 4); target positions (K, 3); finite
+    (K,) bool; offsets (K, 4, 4))."""
     m = rows.shape[0]
     pairs = np.empty((2 * m, 3), dtype=np.int64)
+    stay = np.zeros((m, 2), dtype=np.bool_)
+    idle = np.zeros((m, 2), dtype=np.bool_)
     kq = 0
     for i in range(m):
         for a in range(2):
             g = grip[i, a] if np.isfinite(grip[i, a]) else 0.0
-            if engaged[rows[i], a] and g > release:
+            eng = engaged[rows[i], a]
+            stay[i, a] = eng and g > release
+            idle[i, a] = not eng and not locked[rows[i], a] and g < engage
+            if stay[i, a]:
                 pairs[kq, 0], pairs[kq, 1], pairs[kq, 2] = i, a, rows[i]
                 kq += 1
     pairs = pairs[:kq]
@@ -399,15 +398,15 @@ def _clutch_front(rows, pos, quat, grip, engaged, locked, pos_offset, quat_offse
             q[j, c] = v * sc if unit else np.nan
         good[j] = np.isfinite((tp[j, 0] + tp[j, 1]) + tp[j, 2]) and not np.isnan(q[j, 0])
         offsets[j] = quat_offset[k, a]
-    return pairs, q, tp, good, offsets
+    return stay, idle, pairs, q, tp, good, offsets
 
 
 @_jit
-def _clutch_back(rows, pairs, tq, tp, good, trigger, grip, state, engage, release):
+def _clutch_back(rows, stay, idle, pairs, tq, tp, good, trigger, state):
     """The rest of ``ClutchBatch.update``'s common ticks: the short-way sign of the mapped
     orientations, the new targets of the arms that stay engaged and map to finite ones, the
     held targets of the idle arms and the grippers; returns ok | idle (M, 2): the arms done."""
-    s_pos, s_quat, out_pos, out_quat, engaged, locked, gripper = state
+    s_pos, s_quat, out_pos, out_quat, gripper = state
     m = rows.shape[0]
     done = np.zeros((m, 2), dtype=np.bool_)
     for j in range(pairs.shape[0]):
@@ -428,15 +427,11 @@ def _clutch_back(rows, pairs, tq, tp, good, trigger, grip, state, engage, releas
     for i in range(m):
         k = rows[i]
         for a in range(2):
-            g = grip[i, a] if np.isfinite(grip[i, a]) else 0.0
-            eng = engaged[k, a]
-            stay = eng and g > release
-            idle = not eng and not locked[k, a] and g < engage
-            if stay or idle:
+            if stay[i, a] or idle[i, a]:
                 t = trigger[i, a]
                 if np.isfinite(t):
                     gripper[k, a] = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-            if idle:
+            if idle[i, a]:
                 for c in range(3):
                     out_pos[k, a, c] = s_pos[k, a, c]
                 for c in range(4):
@@ -461,14 +456,14 @@ def clutch_common(
     done (the rest go the per-arm way)."""
     pos, quat, grip, trigger = frame
     s_pos, s_quat, out_pos, out_quat, engaged, locked, gripper, pos_off, quat_off = state
-    pairs, q, tp, good, offsets = _clutch_front(
-        rows, pos, quat, grip, engaged, locked, pos_off, quat_off, release, scale, _RT, _QT
-    )
+    stay, idle, pairs, q, tp, good, offsets = _clutch_front(
+        rows, pos, quat, grip, engaged, locked, pos_off, quat_off, engage, release, scale, _RT,
+        _QT,
+    )  # fmt: skip
     tq = np.matmul(offsets, q[:, :, None])[:, :, 0]
     return _clutch_back(
-        rows, pairs, tq, tp, good, trigger, grip,
-        (s_pos, s_quat, out_pos, out_quat, engaged, locked, gripper), engage, release,
-    )  # fmt: skip
+        rows, stay, idle, pairs, tq, tp, good, trigger, (s_pos, s_quat, out_pos, out_quat, gripper)
+    )
 
 
 @_jit
@@ -539,7 +534,8 @@ def frame_round(
     numpy path does, for a controller quaternion that cannot be normalised (the rows before
     it in the round are then already written).
     """
-    _record_plans(f, idx, t_frame, hist[3], hist[4], hist[5], limit, cols)
+    c = cols[PLAN_POS]
+    append_rows(*hist[3:], idx, t_frame, f[idx, c : c + 6].reshape(-1, 2, 3), limit)
     _correct_rows(f, b, idx, t_frame, delay, hist, cols)
     bad = _drive_rows(f, idx, cols, _R)
     if bad >= 0:
@@ -555,6 +551,7 @@ __all__ = [
     "gate_common",
     "history_mean",
     "mat2quat",
+    "command_rows",
     "quat2mat",
-    "tick_command",
+    "tick_rate",
 ]

@@ -20,7 +20,7 @@ kept as rows (:func:`~teleop_data.vector.kernels.append_rows`, trimmed as the li
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -232,19 +232,6 @@ _KERNEL_COLS = np.array(
 assert _KERNEL_COLS.size == N_COLS
 
 
-@dataclass
-class _Timing:
-    """One operator's frame-timing draws, as ``frame_due`` / ``end_frame`` make them:
-    ``lo + span · random()`` (``_uniform``) for the latency and the timestamp jitter (s)."""
-
-    random: Callable[[], float]
-    lat_lo: float
-    lat_span: float
-    jit_lo: float
-    jit_span: float
-    dt: float
-
-
 class OperatorBatch:
     """N scripted operators whose per-frame numerics run batched (see the module docstring).
 
@@ -264,7 +251,6 @@ class OperatorBatch:
             self._f[:, _COL[name].start] for name in ("dt", "gain", "limit", "amp_rad")
         )
         self._buttons: list[frozenset[str] | None] = [None] * n
-        self._timing: list[_Timing | None] = [None] * n
         # The histories the visual correction looks up, as rows (a list trimmed on passing
         # HISTORY_LEN holds at most HISTORY_LEN + 1 entries): per operator the scenes' times
         # and hand positions (m) and the frames' times and plans (m), with their lengths.
@@ -306,8 +292,6 @@ class OperatorBatch:
         pt[k, : pn[k]] = op._plan_hist_t
         if pn[k]:
             pv[k, : pn[k]] = op._plan_hist
-        (lat_lo, lat_hi), j = c.latency_s, c.timestamp_jitter_s
-        self._timing[k] = _Timing(op.rng.random, lat_lo, lat_hi - lat_lo, -j, j - -j, op.dt)
 
     def poll(
         self,
@@ -320,22 +304,17 @@ class OperatorBatch:
         seeing ``scenes`` (one per slot; ``hand_pos`` (M, 2, 3) m, if given, is their hand
         positions stacked); rows outside ``slots`` report no frame.
 
-        ``observe_scene``, ``frame_due``, ``begin_frame`` and ``end_frame`` are inlined (the
-        same history updates, the same draws in the same order: ``test_vector_operators``)."""
-        n, ops, timing = len(self.ops), self.ops, self._timing
+        Each operator's own ``observe_scene``, ``frame_due``, ``begin_frame`` and ``end_frame``,
+        in the order its ``poll`` calls them (``test_vector_operators``)."""
+        n, ops = len(self.ops), self.ops
         count = [0] * n
         events: list[list[str]] = [[] for _ in range(n)]
         due, t_due, scene_t = [], [], []
         for k, tk, scene in zip(slots, t, scenes, strict=True):
             op = ops[k]
-            hist, hist_t = op._history, op._history_t
-            hist.append(scene)
-            hist_t.append(scene.t)
+            op.observe_scene(scene)
             scene_t.append(scene.t)
-            if len(hist) > HISTORY_LEN:
-                del hist[: HISTORY_LEN // 2], hist_t[: HISTORY_LEN // 2]
-            tm = timing[k]
-            if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
+            if op.frame_due(tk):
                 due.append(k)
                 t_due.append(tk)
         if hand_pos is None:
@@ -346,23 +325,16 @@ class OperatorBatch:
         while due:  # a round of frames: every operator with one due, then again
             later, t_later, t_frame = [], [], []
             for k, tk in zip(due, t_due, strict=True):
-                op, tm = ops[k], timing[k]
-                op.t = op._next_frame_t  # begin_frame, then the script's step
+                op = ops[k]
+                op.begin_frame()
                 t_frame.append(op.t)
-                op.seq += 1
-                if not op.finished:
-                    try:
-                        next(op._script)
-                    except StopIteration:
-                        op.finished = True
                 count[k] += 1
                 if op.pressed:
                     self._press(k, op.pressed, events[k])
                 else:  # what _press does with nothing pressed: no edge
                     self._buttons[k] = _NO_BUTTONS
-                # end_frame: its draws follow the script's in the operator's own generator
-                op._next_frame_t += tm.dt + (tm.jit_lo + tm.jit_span * tm.random())
-                if not op._next_frame_t + (tm.lat_lo + tm.lat_span * tm.random()) > tk:
+                op.end_frame()
+                if op.frame_due(tk):
                     later.append(k)
                     t_later.append(tk)
             # The rest of the round's frames in one compiled call: record_plan, the visual

@@ -36,7 +36,7 @@ from teleop_data.robot import (
 )
 from teleop_data.safety import ArmInertia, SafetyConfig, bound_feedforward
 from teleop_data.sim import TeleopSim
-from teleop_data.vector.kernels import history_mean, tick_command
+from teleop_data.vector.kernels import command_rows, history_mean, tick_rate
 
 _VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 _STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "mocap_pos", "mocap_quat")
@@ -228,9 +228,9 @@ class BatchScene:
         self._chains = self._palm_chains()
         ix = self.index
         self._ix_command = tuple(
-            np.ascontiguousarray(a, dtype=np.int64)
-            for a in (ix.act_state, ix.act_pd, ix.act_ff, ix.fingers)
+            np.ascontiguousarray(a, dtype=np.int64) for a in (ix.act_state, ix.act_pd, ix.act_ff)
         )
+        self._all_rows = np.arange(n)
         self.whole_ticks = 0
         """Ticks stepped in one call (nothing to run between their substeps)."""
         self._alloc_rows(n)
@@ -399,21 +399,16 @@ class BatchScene:
         forces_on = bool(self._forces_on.any())
         any_delay = bool(self.latency.any())
         start = self.prev_target
+        rate = tick_rate(
+            q_target, start, grippers, CONTROL_DT, GRIPPER_OPEN_M, self.index.fingers, self.ctrl
+        )
         if not (any_delay or forces_on or tau_ff.any()):
             # Nothing to do between substeps (no late command, no palm force, no τ_ff to
-            # bound): the commands in one compiled call, the whole tick in one batch call
-            # (docs/design.md, "Fourth round").
-            tick_command(
-                q_target, start, grippers, tau_ff, self.kd, CONTROL_DT, GRIPPER_OPEN_M,
-                self._ix_command, self.act, self.ctrl, self._cur_tau, self._cur_rate,
-            )  # fmt: skip
+            # bound): the whole tick in one batch call (docs/design.md, "Fourth round").
+            self._write_command(self._all_rows, start, rate, tau_ff)
             self.batch.step(nstep=self.substeps, stage=_VEL)
             self.whole_ticks += 1
         else:
-            ix = self.index
-            rate = (q_target - start) / CONTROL_DT
-            opening = GRIPPER_OPEN_M * (1.0 - np.clip(grippers, 0.0, 1.0))
-            self.ctrl[:, ix.fingers.ravel()] = np.repeat(opening, 2, axis=1)
             full = np.flatnonzero(self.latency >= self.substeps)
             if full.size:
                 # A whole period late: last tick's command starts now, this one waits a tick.
@@ -436,7 +431,7 @@ class BatchScene:
             # then that row's previous command keeps ramping.
             if not delay:
                 if s == 0:
-                    self._write_command(slice(None), start, rate, tau_ff)
+                    self._write_command(self._all_rows, start, rate, tau_ff)
             else:
                 now = np.flatnonzero(self.latency == s)
                 if now.size:
@@ -453,20 +448,15 @@ class BatchScene:
             last = s == self.substeps - 1
             self.batch.step(stage=_VEL if last else 0)
 
-    def _write_command(self, rows, prev: np.ndarray, rate: np.ndarray, tau: np.ndarray) -> None:
-        """The PD command of ``rows``: ramp from ``prev`` (rad) at ``rate`` (rad/s), feed-forward
-        torque ``tau`` (N·m; the motor gets τ_ff + Kd·rate)."""
-        ix = self.index
-        a = self.act
-        a_rows = a[rows]
-        a_rows[:, ix.act_state] = prev
-        a[rows] = a_rows
-        c_rows = self.ctrl[rows]
-        c_rows[:, ix.act_pd] = rate
-        c_rows[:, ix.act_ff] = tau + self.kd[rows] * rate
-        self.ctrl[rows] = c_rows
-        self._cur_tau[rows] = tau
-        self._cur_rate[rows] = rate
+    def _write_command(
+        self, rows: np.ndarray, prev: np.ndarray, rate: np.ndarray, tau: np.ndarray
+    ) -> None:
+        """The PD command of ``rows`` (M,): ramp from ``prev`` (M, 14) rad at ``rate`` (rad/s),
+        feed-forward torque ``tau`` (N·m; the motor gets τ_ff + Kd·rate)."""
+        command_rows(
+            rows, prev, rate, tau, self.kd, self._ix_command, self.act, self.ctrl,
+            self._cur_tau, self._cur_rate,
+        )  # fmt: skip
 
     def _bound_feedforward(self, inv_inertia: np.ndarray) -> None:
         """TeleopSim's per-substep τ_ff speed bound, for every row, from the velocities now and

@@ -220,3 +220,40 @@ def test_compiled_rotations_match_the_numpy_ones():
     assert np.bincount(branch, minlength=4).min() > 20  # every branch exercised
     pos = (tr > 0).reshape(400, 2).all(axis=1)
     np.testing.assert_array_equal(kernels.mat2quat(mats[pos]), spatial.mat2quat(mats[pos]))
+
+
+def test_clutch_mapping_is_robot_frame_of_the_engaged_arms():
+    """The compiled clutch front maps exactly the arms that stay engaged, as ``robot_frame``
+    (the numpy form of ``to_robot_frame``) maps them, zero and non-finite orientations
+    included, and finds the arms that stay released."""
+    from teleop_data.vector.inputs import robot_frame
+
+    rng = np.random.default_rng(11)
+    n, m = 12, 9
+    rows = np.sort(rng.permutation(n)[:m])
+    pos = rng.normal(0.0, 0.4, (m, 2, 3))
+    quat = rng.normal(size=(m, 2, 4))
+    quat[0, 0], quat[1, 1], quat[2, 0, 1] = 0.0, np.nan, np.inf
+    grip = rng.uniform(0.0, 1.0, (m, 2))
+    grip[3, 0] = np.nan
+    engaged, locked = rng.random((n, 2)) < 0.7, rng.random((n, 2)) < 0.2
+    engaged[rows[:3]] = True
+    grip[:3] = 0.9
+    pos_off = rng.normal(size=(n, 2, 3))
+    quat_off = rng.normal(size=(n, 2, 4, 4))
+    stay, idle, pairs, q, tp, good, offsets = kernels._clutch_front(
+        rows, pos, quat, grip, engaged, locked, pos_off, quat_off, 0.6, 0.4, 1.0,
+        kernels._RT, kernels._QT,
+    )  # fmt: skip
+    g = np.where(np.isfinite(grip), grip, 0.0)
+    want_stay = engaged[rows] & (g > 0.4)
+    np.testing.assert_array_equal(stay, want_stay)
+    np.testing.assert_array_equal(idle, ~engaged[rows] & ~locked[rows] & (g < 0.6))
+    i, a = np.nonzero(want_stay)
+    np.testing.assert_array_equal(pairs, np.stack([i, a, rows[i]], axis=1))
+    p, rq = robot_frame(pos[i, a], quat[i, a])
+    np.testing.assert_array_equal(q, rq)  # NaN where robot_frame gives NaN
+    np.testing.assert_array_equal(tp, pos_off[rows[i], a] + p)
+    np.testing.assert_array_equal(good, np.isfinite(tp.sum(axis=1)) & ~np.isnan(rq[:, 0]))
+    np.testing.assert_array_equal(offsets, quat_off[rows[i], a])
+    assert not good.all() and good.sum() > 5
