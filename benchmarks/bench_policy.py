@@ -168,6 +168,7 @@ def bench_controller(ckpt: Path, calls: int, warmup: int, inference_dtype: str) 
             np.array([[0.29, 0.2, 0.1], [0.3, -0.21, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))
         ),
         environment_state=np.zeros(16),
+        effort=np.zeros(14),
     )
     active = np.array([True, True])
     s = _median_s(lambda: ctrl.act(obs, active), calls, warmup)
@@ -214,6 +215,7 @@ def bench_controller_obj(ctrl, calls: int, warmup: int) -> float:
             np.array([[0.29, 0.2, 0.1], [0.3, -0.21, 0.1]]), np.tile([1.0, 0, 0, 0], (2, 1))
         ),
         environment_state=np.zeros(16),
+        effort=np.zeros(14),
     )
     active = np.array([True, True])
     return _median_s(lambda: ctrl.act(obs, active), calls, warmup)

@@ -11,6 +11,8 @@ from __future__ import annotations
 from teleop_data.contract import (
     ACTION,
     FEATURE_DIMS,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
     OBS_STATE,
@@ -40,6 +42,8 @@ FEATURE_ORDER: tuple[str, ...] = (
     OBS_STATE,
     OBS_TASK,
     OBS_HAND,
+    OBS_EFFORT,
+    OBS_DISTURBANCE,
     OBS_ENV,
     ACTION,
     PRIV_WRENCH,

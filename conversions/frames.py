@@ -7,6 +7,12 @@ started at t; at 50 fps grid points are exactly the ticks, at lower rates every 
   ``observation.hand`` is forward kinematics of the frame's ``observation.state`` (the same
   function the environment uses, :mod:`teleop_data.hand_kinematics`), so recordings made before
   it existed convert with it too.
+- ``observation.effort``: the mean motor torque of the tick before (the recorded ``tau`` of
+  tick i − 1; zeros at an episode's first tick), what the loop hands a controller as
+  ``Observation.effort``, so recordings made before it existed convert with it too.
+- ``observation.disturbance``: the disturbance observer's estimate run over the recorded ticks
+  in order (:class:`teleop_data.dob.DisturbanceFeature` on ``observation.state`` and
+  ``observation.effort``), what a ``policy:PATH`` that reads it computes in the loop.
 - ``action``: the joint targets and feed-forward torques the PD received at that tick, after the
   safety layer (what the motors got; the controller's raw command stays in the MCAP); with
   ``action_source="expert"`` instead the expert's command for that tick's observation (the
@@ -40,6 +46,8 @@ from teleop_data.contract import (
     ACTION,
     ARM_JOINTS,
     DYNAMICS_PARAMS,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
     OBS_STATE,
@@ -49,6 +57,7 @@ from teleop_data.contract import (
     PRIV_HAND_POSE,
     PRIV_WRENCH,
 )
+from teleop_data.dob import DisturbanceFeature
 from teleop_data.hand_kinematics import HandKinematics
 
 ACTION_SOURCES = ("executed", "expert")
@@ -71,6 +80,15 @@ def action_values(rec: EpisodeRecording, source: str = "executed") -> np.ndarray
             "convert it with --action-source executed, or leave it out",
         )
     return np.concatenate([ticks.expert_q_command, ticks.expert_tau_ff], axis=1)
+
+
+def previous_tick_torque(ticks) -> np.ndarray:
+    """(n, 14) ``observation.effort`` per recorded tick: the mean motor torque (N·m) of the
+    tick before it, zeros for the first recorded tick. Where the tick before was not recorded
+    (a drop), the newest recorded one before it stands in."""
+    out = np.zeros_like(ticks.tau)
+    out[1:] = ticks.tau[:-1]
+    return out
 
 
 @dataclass(frozen=True)
@@ -194,6 +212,12 @@ def _hand_kinematics() -> HandKinematics:
     return HandKinematics()
 
 
+@functools.cache
+def _disturbance() -> DisturbanceFeature:
+    """One observer (its nominal arm model) per process, for ``observation.disturbance``."""
+    return DisturbanceFeature()
+
+
 def build_pieces(
     rec: EpisodeRecording,
     config: ResampleConfig,
@@ -225,11 +249,14 @@ def build_pieces(
     max_gap = int(round(config.max_tick_gap_s * 1e9))
     segments = _segments(name, common, t, period, max_gap, config, out.messages)
     # Per-feature sources, gathered once for the whole recording.
+    effort = previous_tick_torque(ticks)
     sources = {
         OBS_VR: ticks.vr[ti],
         OBS_STATE: ticks.state[ti],
         OBS_TASK: ticks.task[ti],
         OBS_ENV: ticks.env[ti],
+        OBS_EFFORT: effort[ti],
+        OBS_DISTURBANCE: _disturbance().episode(ticks.state, effort)[ti],
         ACTION: action_values(rec, action_source)[ti],
         PRIV_WRENCH: rec.wrench.wrench[wi],
         PRIV_HAND_POSE: ticks.hand[ti],
@@ -310,6 +337,8 @@ def _resample_piece(
         OBS_STATE: lerp_at(ts, src[OBS_STATE], g),
         OBS_TASK: last_at_or_before(ts, src[OBS_TASK], g, max_gap),
         OBS_ENV: _poses_at(ts, src[OBS_ENV], g, QUAT_SLICES[OBS_ENV]),
+        OBS_EFFORT: lerp_at(ts, src[OBS_EFFORT], g),
+        OBS_DISTURBANCE: lerp_at(ts, src[OBS_DISTURBANCE], g),
         ACTION: last_at_or_before(ts, src[ACTION], g, max_gap),
         PRIV_WRENCH: lerp_at(ts, src[PRIV_WRENCH], g),
         PRIV_HAND_POSE: _poses_at(ts, src[PRIV_HAND_POSE], g, QUAT_SLICES[PRIV_HAND_POSE]),

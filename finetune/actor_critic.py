@@ -33,6 +33,8 @@ from teleop_data.contract import (
     DYNAMICS_DIM,
     ENV_STATE_DIM,
     HAND_POSE_DIM,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_ENV,
     OBS_STATE,
     OBS_TASK,
@@ -118,6 +120,9 @@ class Normaliser:
     action_shift: np.ndarray
     action_scale_in: np.ndarray
     action_scale_out: np.ndarray
+    torque_inputs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+    """(shift, scale) (14,) of ``observation.effort`` / ``observation.disturbance``, those the
+    policy normalises (None or absent: not)."""
 
     @classmethod
     def from_processors(cls, pre: Any, post: Any) -> Normaliser:
@@ -131,13 +136,31 @@ class Normaliser:
         a_shift2, _, a_out = _affine(unnorm, ACTION, "ACTION")
         if not np.array_equal(a_shift, a_shift2):
             raise ValueError("pre- and postprocessor disagree on the action statistics")
-        return cls(s_shift, s_in, a_shift, a_in, a_out)
+        keys = norm.normalize_observation_keys
+        torques = {
+            k: _affine(norm, k, "STATE")[:2]
+            for k in (OBS_EFFORT, OBS_DISTURBANCE)
+            if k in norm.stats and (keys is None or k in keys)
+        }
+        return cls(s_shift, s_in, a_shift, a_in, a_out, torques)
 
     def state(self, x: np.ndarray) -> np.ndarray:
         """Physical ``observation.state`` (…, 28) → normalised float32."""
         return ((np.asarray(x, np.float32) - self.state_shift) / self.state_scale).astype(
             np.float32
         )
+
+    def torque_input(self, key: str, x: Tensor) -> Tensor:
+        """Physical ``observation.effort`` or ``observation.disturbance`` (…, 14) N·m →
+        normalised, as the preprocessor does. ValueError when the folder has no statistics
+        for ``key``."""
+        if not self.torque_inputs or key not in self.torque_inputs:
+            raise ValueError(
+                f"the policy reads {key} but its preprocessor has no statistics for it: the "
+                f"checkpoint was not trained on a dataset with {key}"
+            )
+        shift, scale = (torch.from_numpy(v) for v in self.torque_inputs[key])
+        return (x - shift) / scale
 
     def action_to_physical(self, a: np.ndarray) -> np.ndarray:
         """Normalised action (…, 28) → rad (14) and N·m (14), float32."""
@@ -273,11 +296,25 @@ class Actor:
         """(28,) current std in rad / N·m."""
         return self.policy.std.detach().numpy() * self.norm.action_scale_out
 
-    def context(self, task: Tensor, vr: Tensor, hand: Tensor) -> Tensor:
+    def context(
+        self,
+        task: Tensor,
+        vr: Tensor,
+        hand: Tensor,
+        effort: Tensor | None = None,
+        disturbance: Tensor | None = None,
+    ) -> Tensor:
         """The policy's context input (B, ·, C) from ``observation.task`` (·, 6),
-        ``observation.vr`` and ``observation.hand`` (·, 14): what :meth:`step` and
+        ``observation.vr``, ``observation.hand`` (·, 14) and the physical
+        ``observation.effort`` and ``observation.disturbance`` (·, 14, N·m each; normalised
+        here with the folder's statistics when the policy reads them): what :meth:`step` and
         :meth:`sequence_mean` take as ``task`` (the plugin's ``context_input``)."""
-        return self.policy.context_input(task, vr, hand)
+        c = self.policy.config
+        if effort is not None and getattr(c, "effort_input", False):
+            effort = self.norm.torque_input(OBS_EFFORT, effort)
+        if disturbance is not None and getattr(c, "disturbance_input", False):
+            disturbance = self.norm.torque_input(OBS_DISTURBANCE, disturbance)
+        return self.policy.context_input(task, vr, hand, effort, disturbance)
 
     @torch.no_grad()
     def step(self, vr: Tensor, state: Tensor, task: Tensor, carry: Any) -> tuple[Tensor, Any]:

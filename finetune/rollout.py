@@ -43,7 +43,16 @@ from finetune.config import CurriculumConfig
 from finetune.envs import make_vec_env
 from finetune.rewards import TERMS, RewardState, compute_rewards
 from finetune.storage.rollout_storage import Trajectories
-from teleop_data.contract import OBS_HAND, OBS_STATE, OBS_TASK, OBS_VR, TASKS
+from teleop_data.contract import (
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
+    OBS_HAND,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    TASKS,
+)
+from teleop_data.dob import ArmDynamics, DisturbanceFeature
 from teleop_data.vec_env import available_cores
 
 
@@ -137,12 +146,19 @@ class RolloutWorker:
         self.env = env
         self.levels = np.zeros(n)
         self._obs: dict[str, np.ndarray] | None = None
+        # observation.disturbance, for a policy that reads it: one observer per slot, run on
+        # each slot's observations as PolicyController runs it (the env does not provide it).
+        self._observers: list[DisturbanceFeature] | None = None
+        if OBS_DISTURBANCE in (policy.config.input_features or {}):
+            dynamics = ArmDynamics()
+            self._observers = [DisturbanceFeature(dynamics=dynamics) for _ in range(n)]
 
     # ------------------------------------------------------------------ state
     def _reset(self, seed: int, levels: np.ndarray) -> None:
         obs, info = self.env.reset(
             seed=seed + self.spec.first_slot, options={"alpha": levels.copy()}
         )
+        self._add_disturbance(obs, np.ones(self.spec.num_envs, dtype=bool))
         self._obs, self._info = obs, info
         n = self.spec.num_envs
         vr, st = self._inputs(obs)[:2]
@@ -159,7 +175,25 @@ class RolloutWorker:
         st = torch.from_numpy(self.norm.state(obs[OBS_STATE]))
         task = torch.from_numpy(np.asarray(obs[OBS_TASK], np.float32))
         hand = torch.from_numpy(np.asarray(obs[OBS_HAND], np.float32))
-        return vr, st, task, hand
+        effort, dist = (obs.get(k) for k in (OBS_EFFORT, OBS_DISTURBANCE))
+        effort, dist = (
+            None if x is None else torch.from_numpy(np.asarray(x, np.float32))
+            for x in (effort, dist)
+        )
+        return vr, st, task, hand, effort, dist
+
+    def _add_disturbance(self, obs: dict[str, np.ndarray], starts: np.ndarray) -> None:
+        """Put ``observation.disturbance`` (N, 14) into ``obs`` when the policy reads it: each
+        slot's observer advanced by this observation, reset first where ``starts`` (N,) marks
+        an episode's first one."""
+        if self._observers is None:
+            return
+        out = np.empty((len(self._observers), 14), dtype=np.float32)
+        for k, feat in enumerate(self._observers):
+            if starts[k]:
+                feat.reset()
+            out[k] = feat.update(obs[OBS_STATE][k], obs[OBS_EFFORT][k])
+        obs[OBS_DISTURBANCE] = out
 
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
@@ -191,13 +225,13 @@ class RolloutWorker:
         obs, info = self._obs, self._info
         if t % self.spec.sequence_length == 0:
             buf.carries.append(carry_to_numpy(self.carry))
-        vr, st, obs_task, hand = self._inputs(obs)
-        task = self.actor.context(obs_task, vr, hand)  # stored: the update's sequence input
+        vr, st, obs_task, hand, effort, dist = self._inputs(obs)
+        task = self.actor.context(obs_task, vr, hand, effort, dist)  # stored: the update's input
         prev = self.carry.last_action  # a tensor of the previous step, never written in place
         mean, carry = self.actor.step(vr, st, task, self.carry)
         active = np.asarray(info["active"], dtype=bool)
         mask_np = arm_mask_numpy(active)
-        bc_result = self._bc_start(vr, st, task, obs_task, hand, mean)
+        bc_result = self._bc_start(vr, st, task, obs_task, hand, effort, dist, mean)
         mask = torch.from_numpy(mask_np)
         noise = torch.randn(mean.shape, generator=gen)
         action = torch.where(mask, mean + self._std * noise, mean)
@@ -211,6 +245,7 @@ class RolloutWorker:
         nobs, _, term, trunc, ninfo = self.env.step(phys.astype(np.float64))
         bc_mean, bc_carry = bc_result()
         done = term | trunc
+        self._add_disturbance(nobs, done)  # a done slot's row is its next episode's start
         after = _merge_final(ninfo, done)
         reward, terms = compute_rewards(
             self.spec.reward_weights,
@@ -267,6 +302,8 @@ class RolloutWorker:
         task: torch.Tensor,
         obs_task: torch.Tensor,
         hand: torch.Tensor,
+        effort: torch.Tensor,
+        dist: torch.Tensor | None,
         mean: torch.Tensor,
     ) -> tuple[torch.Tensor, Any]:
         """The frozen BC policy's mean (N, 28) and next carry on the tick's inputs (without a
@@ -276,7 +313,7 @@ class RolloutWorker:
         if self.bc is None:
             return mean, None
         if self._bc_own_context:
-            task = self.bc.context(obs_task, vr, hand)
+            task = self.bc.context(obs_task, vr, hand, effort, dist)
         return self.bc.step(vr, st, task, self.bc_carry)
 
     def _end_episodes(

@@ -12,11 +12,20 @@ from typing import Any
 
 import numpy as np
 
-from teleop_data.contract import ACTION_DIM, OBS_ENV, OBS_HAND, OBS_STATE, OBS_TASK, OBS_VR, TASKS
+from teleop_data.contract import (
+    ACTION_DIM,
+    OBS_EFFORT,
+    OBS_ENV,
+    OBS_HAND,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_VR,
+    TASKS,
+)
 from teleop_data.env import G1TeleopEnv
 from teleop_data.forces import ForceConfig
 
-OBS_KEYS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK, OBS_HAND, OBS_ENV)
+OBS_KEYS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK, OBS_HAND, OBS_EFFORT, OBS_ENV)
 INFO_KEYS: tuple[str, ...] = (
     "privileged.wrench",
     "privileged.hand_pose",

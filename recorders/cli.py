@@ -105,9 +105,12 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--force",
         type=nonneg_float("force in N"),
-        default=0.0,
+        nargs="+",
+        default=[0.0],
         metavar="N",
-        help="external force magnitude at each palm, newtons (default: 0)",
+        help="external force magnitude at each palm, newtons; several levels: episode i runs "
+        "at the (i mod count)-th, with the force profile evaluate --force draws for that level "
+        "and seed (default: 0)",
     )
     p.add_argument(
         "--seed", type=nonneg_int, default=0, help="episode i uses seed SEED+i (default: 0)"
@@ -229,7 +232,7 @@ def record_main(argv: list[str] | None = None) -> int:
             expert=args.expert,
             beta=args.beta,
             input=args.input,
-            force_n=args.force,
+            force_n=tuple(args.force),
             seed=args.seed,
             realtime=args.realtime,
             viewer=args.viewer,

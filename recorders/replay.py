@@ -142,7 +142,9 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
     re-simulated ``observation.state`` and ``environment_state`` with the recorded
     ``observation.vr``/``task`` (the operator's input), its arms active where the clutch was
     engaged and the tick was not held (commands are finite in a recording), and after it is
-    told the executed ``q_command`` (``sync``), as the loop does.
+    told the executed ``q_command`` (``sync``) and the torque the motors applied
+    (``observe_torque``, for ``ik_dob``), as the loop does; ``observation.effort`` is that
+    torque of the previous tick.
 
     Returns the expert's joint targets (n, 14) rad and τ_ff (n, 14) N·m, and the largest
     |re-simulated − recorded| ``observation.state`` (the check that the states agree). Stops
@@ -156,6 +158,7 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
     ctrl.reset(sim.joint_state()[0])
     qs, taus = [], []
     state_dev = 0.0
+    effort = np.zeros(14)  # the previous tick's mean motor torque, as re-simulated
     for i, t in enumerate(run.ticks):
         if t.tick != i:
             break
@@ -166,6 +169,7 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
             task=np.array(t.observation_task),
             hand=pack_hand(*sim.hand_poses()),
             environment_state=sim.environment_state(),
+            effort=effort,
         )
         state_dev = max(state_dev, float(np.max(np.abs(obs.state - t.observation_state))))
         active = np.array(t.engaged, dtype=bool) & ~np.array(t.held, dtype=bool)
@@ -174,7 +178,10 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
         taus.append(np.array(tau_e, dtype=float))
         q_cmd = np.array(t.q_command)
         ctrl.sync(q_cmd)
-        sim.step(q_cmd, np.array(t.tau_ff), np.array(t.grippers))
+        effort = np.array(sim.step(q_cmd, np.array(t.tau_ff), np.array(t.grippers)).tau)
+        observe_torque = getattr(ctrl, "observe_torque", None)  # ik_dob as the expert
+        if observe_torque is not None:
+            observe_torque(effort)
     return np.array(qs).reshape(-1, 14), np.array(taus).reshape(-1, 14), state_dev
 
 

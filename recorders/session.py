@@ -61,7 +61,9 @@ class SessionError(RuntimeError):
 
 @dataclass(frozen=True)
 class SessionConfig:
-    """What ``record-session`` runs. ``force_n`` N (palm force magnitude), ``min_free_mb`` MiB
+    """What ``record-session`` runs. ``force_n`` N (palm force magnitude; a tuple of levels:
+    episode k runs at ``force_n[k % len(force_n)]``, each with the force profile that
+    ``evaluate --force`` draws for that level and seed), ``min_free_mb`` MiB
     the output folder needs before starting, ``status_interval_s`` s between plain status lines
     (0: every tick), ``state_every_s`` s of sim time between MujocoState snapshots.
     ``input_options`` configure the input (webxr: :class:`recorders.webxr.WebXRConfig` fields).
@@ -76,7 +78,7 @@ class SessionConfig:
     expert: str | None = None
     beta: float = 0.0
     input: str = "scripted"
-    force_n: float = 0.0
+    force_n: float | tuple[float, ...] = 0.0
     seed: int = 0
     realtime: bool = False
     viewer: bool = False
@@ -87,6 +89,15 @@ class SessionConfig:
     verbose: bool = False
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     input_options: dict = field(default_factory=dict)
+
+    @property
+    def forces(self) -> tuple[float, ...]:
+        """The force levels (N), in the order episodes cycle through them."""
+        return self.force_n if isinstance(self.force_n, tuple) else (self.force_n,)
+
+    def episode_force(self, k: int) -> float:
+        """The palm force level (N) of the session's episode ``k`` (0-based)."""
+        return self.forces[k % len(self.forces)]
 
     def __post_init__(self) -> None:
         validate_task(self.task)
@@ -106,10 +117,16 @@ class SessionConfig:
             raise ValueError(
                 f"SessionConfig.input_options must be a dict, got {type(self.input_options)!r}"
             )
-        if not (math.isfinite(self.force_n) and self.force_n >= 0):
-            raise ValueError(
-                f"SessionConfig.force_n must be a finite force ≥ 0 N, got {self.force_n!r}"
-            )
+        forces = self.force_n if isinstance(self.force_n, tuple | list) else (self.force_n,)
+        if not forces:
+            raise ValueError("SessionConfig.force_n must hold at least one force level (N)")
+        for f in forces:
+            if isinstance(f, bool) or not isinstance(f, int | float):
+                raise ValueError(f"SessionConfig.force_n: {f!r} is not a force in N")
+            if not (math.isfinite(f) and f >= 0):
+                raise ValueError(f"SessionConfig.force_n must be a finite force ≥ 0 N, got {f!r}")
+        forces = tuple(float(f) for f in forces)
+        object.__setattr__(self, "force_n", forces[0] if len(forces) == 1 else forces)
         if self.expert is not None and (not isinstance(self.expert, str) or not self.expert):
             raise ValueError(
                 f"SessionConfig.expert must be a controller spec such as 'ik_gravity', got "
@@ -383,7 +400,7 @@ class RecordSession:
         from teleop_data.vr_input import ClutchConfig
 
         cfg = self.config
-        force = ForceConfig(magnitude_n=float(cfg.force_n))
+        force = ForceConfig(magnitude_n=cfg.episode_force(0))
         gains = PDGains()
         safety, clutch = SafetyConfig(), ClutchConfig()
         source = binding.source
@@ -478,11 +495,14 @@ class RecordSession:
 
     def _begin_episode(self, ctx: EpisodeContext, k: int, index: int) -> _EpisodeRun:
         """Reset the loop with the episode's seed and open its file (metadata, model, state)."""
+        from teleop_data.forces import ForceConfig
         from teleop_data.robot import CONTROL_DT, model_hash
 
         cfg = self.config
         seed = cfg.seed + k
         started_at = utc_now()
+        force = ForceConfig(magnitude_n=cfg.episode_force(k))  # evaluate's draw at this level
+        ctx.sim.force_config = force
         layout = ctx.loop.reset(seed)
         mhash = model_hash(ctx.sim.model)  # after the reset: tasks may change the model
         part = ctx.out / (episode_name(index) + ".part")
@@ -494,6 +514,7 @@ class RecordSession:
             "dynamics": _json(ctx.sim.dynamics()),  # privileged.dynamics by name (recorded)
             "started_at": started_at,
             **ctx.common,
+            "force": _json(dataclasses.asdict(force)),
         }
         if ctx.loop.expert is not None:  # who drove this episode (drawn with probability β)
             episode_meta["driver"] = "expert" if ctx.loop.expert_drives else "controller"
@@ -600,7 +621,7 @@ class RecordSession:
             seed=run.seed,
             controller=cfg.controller,
             input=ctx.common["input"],
-            force_n=float(cfg.force_n),
+            force_n=cfg.episode_force(run.k),
             outcome=outcome,
             marked=st.marked,
             success=bool(st.success),

@@ -24,6 +24,16 @@ Features
     joint positions in ``observation.state`` (so with their encoder noise, if any):
     :class:`teleop_data.hand_kinematics.HandKinematics`. Without noise it equals the true palm
     pose at the start of the tick.
+``observation.effort`` (14)
+    the mean torque the motors applied during the previous control tick (N·m, after the torque
+    limits: what joint current sensing reports; zeros on an episode's first tick). The
+    disturbance observer of ``ik_dob`` estimates the external torque from it and the joints.
+``observation.disturbance`` (14)
+    that estimate (N·m): :class:`teleop_data.dob.DisturbanceFeature` over the episode's
+    ``observation.state`` and ``observation.effort`` (the nominal arm, no privileged state;
+    zeros on the first tick). Not part of :class:`Observation`: a controller that reads it
+    (``policy:PATH`` with ``disturbance_input``) runs the observer itself, and the converter
+    runs the same one over the recorded ticks.
 ``action`` (28)
     14 joint position targets (rad), then 14 feed-forward torques (N·m).
 ``observation.environment_state`` (16)
@@ -44,7 +54,11 @@ from teleop_lstm_constants import (
     ACTION,
     ACTION_DIM,
     ARM_JOINTS,
+    DISTURBANCE_DIM,
+    EFFORT_DIM,
     HAND_DIM,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_HAND,
     OBS_STATE,
     OBS_TASK,
@@ -114,6 +128,8 @@ FEATURE_DIMS: dict[str, int] = {
     OBS_STATE: STATE_DIM,
     OBS_TASK: TASK_DIM,
     OBS_HAND: HAND_DIM,
+    OBS_EFFORT: EFFORT_DIM,
+    OBS_DISTURBANCE: DISTURBANCE_DIM,
     OBS_ENV: ENV_STATE_DIM,
     ACTION: ACTION_DIM,
     PRIV_WRENCH: WRENCH_DIM,
@@ -129,6 +145,8 @@ def _feature_names() -> dict[str, list[str]]:
         OBS_STATE: [f"{j}.pos" for j in ARM_JOINTS] + [f"{j}.vel" for j in ARM_JOINTS],
         OBS_TASK: [*TASKS, "left_gripper", "right_gripper", "engaged"],
         OBS_HAND: pose,
+        OBS_EFFORT: [f"{j}.effort" for j in ARM_JOINTS],
+        OBS_DISTURBANCE: [f"{j}.tau_ext" for j in ARM_JOINTS],
         OBS_ENV: [
             *(f"box_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
             *(f"rod_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
@@ -228,6 +246,7 @@ class Observation:
     task: np.ndarray  # (6,)
     hand: np.ndarray  # (14,) palm poses from forward kinematics of state's joint positions
     environment_state: np.ndarray  # (16,)
+    effort: np.ndarray  # (14,) N·m, mean motor torque of the previous tick (zeros at the start)
 
     def as_dict(self) -> dict[str, np.ndarray]:
         return {
@@ -235,5 +254,6 @@ class Observation:
             OBS_STATE: self.state,
             OBS_TASK: self.task,
             OBS_HAND: self.hand,
+            OBS_EFFORT: self.effort,
             OBS_ENV: self.environment_state,
         }

@@ -16,6 +16,8 @@ import mujoco
 import numpy as np
 
 from teleop_data.contract import (
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_HAND,
     OBS_STATE,
     OBS_TASK,
@@ -24,7 +26,7 @@ from teleop_data.contract import (
     split_action,
     unpack_vr,
 )
-from teleop_data.dob import DOBConfig, MomentumObserver, compensation
+from teleop_data.dob import DisturbanceFeature, DOBConfig, MomentumObserver, compensation
 from teleop_data.ik import ArmIK, IKConfig
 from teleop_data.robot import GRIPPER_OPEN_M, RobotIndex, build_robot_spec
 
@@ -268,10 +270,16 @@ class PolicyController:
         self.path = folder
         self._torch = torch
         self._hold = np.zeros(14)
+        reads = self.policy.config.input_features or {}
+        self._reads_effort = OBS_EFFORT in reads
+        # observation.disturbance: the policy's own disturbance observer, fed as ik_dob's is
+        self.disturbance = DisturbanceFeature() if OBS_DISTURBANCE in reads else None
 
     def reset(self, q: np.ndarray) -> None:
         self.policy.reset()
         self._hold = np.array(q, dtype=float)
+        if self.disturbance is not None:
+            self.disturbance.reset()
 
     def act(self, obs: Observation, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         torch = self._torch
@@ -281,6 +289,11 @@ class PolicyController:
             OBS_TASK: torch.from_numpy(np.asarray(obs.task, dtype=np.float32)[None]),
             OBS_HAND: torch.from_numpy(np.asarray(obs.hand, dtype=np.float32)[None]),
         }
+        if self._reads_effort:
+            batch[OBS_EFFORT] = torch.from_numpy(np.asarray(obs.effort, dtype=np.float32)[None])
+        if self.disturbance is not None:
+            est = self.disturbance.update(obs.state, obs.effort)
+            batch[OBS_DISTURBANCE] = torch.from_numpy(est.astype(np.float32)[None])
         with torch.inference_mode():
             action = self.postprocessor(self.policy.select_action(self.preprocessor(batch)))
         q_target, tau_ff = split_action(action[0].numpy())

@@ -171,3 +171,34 @@ def compensation(
 ) -> np.ndarray:
     """Feed-forward τ_ff = clip(g − gain · τ̂_ext, ±limits) (14,) N·m."""
     return np.clip(gravity - gain * estimate, -limits, limits)
+
+
+class DisturbanceFeature:
+    """``observation.disturbance`` tick by tick: the observer's estimate τ̂_ext (14,) N·m from
+    each tick's ``observation.state`` (q, q̇ at the tick's start) and ``observation.effort`` (the
+    previous tick's mean motor torque), as ``ik_dob``'s observer runs (its estimate before the
+    gain; the first tick of an episode gives zeros). One definition for the rollout
+    (``policy:PATH`` with ``disturbance_input``) and the converter, so a dataset's feature is
+    what the deployed policy sees."""
+
+    def __init__(self, config: DOBConfig | None = None, dynamics: ArmDynamics | None = None):
+        self.observer = MomentumObserver(config, dynamics)
+        self._first = True
+
+    def reset(self) -> None:
+        """Start an episode: the next :meth:`update` is its first tick."""
+        self.observer.reset()
+        self._first = True
+
+    def update(self, state: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """The estimate (14,) N·m at this tick, from ``state`` (28,) rad, rad/s and ``effort``
+        (14,) N·m (ignored on the first tick, where no torque has been applied yet)."""
+        state = np.asarray(state, dtype=float)
+        tau = None if self._first else np.asarray(effort, dtype=float)
+        self._first = False
+        return self.observer.update(state[:N_JOINTS], state[N_JOINTS:], tau)
+
+    def episode(self, states: np.ndarray, efforts: np.ndarray) -> np.ndarray:
+        """Estimates (n, 14) N·m of a whole episode's ticks (n, 28) and (n, 14), from a reset."""
+        self.reset()
+        return np.array([self.update(s, e) for s, e in zip(states, efforts, strict=True)])

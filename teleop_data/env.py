@@ -25,8 +25,10 @@ from gymnasium import spaces
 
 from teleop_data.contract import (
     ACTION_DIM,
+    EFFORT_DIM,
     ENV_STATE_DIM,
     HAND_DIM,
+    OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
     OBS_STATE,
@@ -64,6 +66,7 @@ def teleop_spaces(q_lower: np.ndarray, q_upper: np.ndarray) -> tuple[spaces.Dict
             OBS_STATE: box(STATE_DIM),
             OBS_TASK: box(TASK_DIM),
             OBS_HAND: box(HAND_DIM),
+            OBS_EFFORT: box(EFFORT_DIM),
             OBS_ENV: box(ENV_STATE_DIM),
         }
     )

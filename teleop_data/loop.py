@@ -140,6 +140,7 @@ class TeleopLoop:
         self._frame_ref: tuple[float, float] | None = None  # last accepted (device, control) s
         self._dropped_note: list[str] = []
         self._grippers = np.zeros(2)
+        self._effort = np.zeros(14)  # N·m: the previous tick's mean motor torque
         self._pending: PendingTick | None = None
 
     def reset(self, seed: int) -> dict:
@@ -161,6 +162,7 @@ class TeleopLoop:
         self._frame_ref = None
         self._dropped_note = []
         self._grippers = np.zeros(2)
+        self._effort = np.zeros(14)
         self._pending = None
         self.source.reset(self.sim.scene_state(), np.random.default_rng(rng.integers(2**63)))
         return layout
@@ -197,6 +199,7 @@ class TeleopLoop:
             task=pack_task(sim.task.name, self._grippers, engaged),
             hand=pack_hand(scene.hand_pos, scene.hand_quat),  # FK of q (no encoder noise here)
             environment_state=sim.environment_state(),
+            effort=self._effort.copy(),
         )
         self._pending = PendingTick(t, frames, events, engaged, verdict, obs)
         return obs
@@ -242,9 +245,11 @@ class TeleopLoop:
         if self.expert is not None:
             self.expert.sync(safe.q_target)
         result = sim.step(safe.q_target, safe.tau_ff, self._grippers)
-        observe_torque = getattr(self.controller, "observe_torque", None)  # TorqueObserving
-        if observe_torque is not None:
-            observe_torque(result.tau)
+        self._effort = np.array(result.tau, dtype=float)
+        for c in (self.controller, self.expert):  # TorqueObserving: ik_dob as either
+            observe_torque = getattr(c, "observe_torque", None)
+            if observe_torque is not None:
+                observe_torque(result.tau)
         self._update_status(t, events)
         q1, qd1 = sim.joint_state()
         hp, hq = sim.hand_poses()

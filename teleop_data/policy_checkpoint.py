@@ -32,6 +32,8 @@ from teleop_data.contract import (
     ACTION,
     ACTION_DIM,
     FEATURE_DIMS,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_HAND,
     OBS_STATE,
     OBS_TASK,
@@ -237,7 +239,14 @@ def neutral_batch() -> dict[str, Any]:
     state = np.zeros(FEATURE_DIMS[OBS_STATE])
     return {
         k: torch.from_numpy(v.astype(np.float32)[None])
-        for k, v in ((OBS_VR, vr), (OBS_STATE, state), (OBS_TASK, task), (OBS_HAND, vr))
+        for k, v in (
+            (OBS_VR, vr),
+            (OBS_STATE, state),
+            (OBS_TASK, task),
+            (OBS_HAND, vr),
+            (OBS_EFFORT, np.zeros(FEATURE_DIMS[OBS_EFFORT])),
+            (OBS_DISTURBANCE, np.zeros(FEATURE_DIMS[OBS_DISTURBANCE])),
+        )
     }
 
 

@@ -37,6 +37,7 @@ from teleop_data.contract import (
     DYNAMICS_DIM,
     DYNAMICS_INDEX,
     ENV_STATE_DIM,
+    OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
     OBS_STATE,
@@ -237,6 +238,7 @@ class G1TeleopVecEnv(VectorEnv):
         self._ok = np.zeros((n, 2), dtype=bool)
         self._engaged = np.zeros((n, 2), dtype=bool)
         self._grippers = np.zeros((n, 2))
+        self._effort = np.zeros((n, N_JOINTS))  # N·m, the previous tick's mean motor torque
         self._events: list[list[str]] = [[] for _ in range(n)]
         self._frame_time = np.full(n, np.nan)  # device time of the newest frame (NaN: none yet)
         self._last_cmd = np.zeros((n, 2 * N_JOINTS))
@@ -308,6 +310,7 @@ class G1TeleopVecEnv(VectorEnv):
             self._wrench[sel, 6:9] = scene.forces[:, 1]
             reader.read(self, sel)
             self._update_success(sel, reader.success())
+        self._effort[:] = tau  # observation.effort of the next tick
         self._t += CONTROL_DT
         self._elapsed += 1
         self._apply_events()
@@ -359,6 +362,7 @@ class G1TeleopVecEnv(VectorEnv):
         )
         self._last_cmd[slot, N_JOINTS:] = 0.0
         self._grippers[slot] = 0.0
+        self._effort[slot] = 0.0
         self._success[slot] = False
         self._streak[slot] = 0
         self._outcome[slot] = None
@@ -519,6 +523,7 @@ class G1TeleopVecEnv(VectorEnv):
             OBS_STATE: np.concatenate([q, self._qd], axis=1).astype(np.float32),
             OBS_TASK: task.astype(np.float32),
             OBS_HAND: pack_hand(hand_pos, hand_quat).astype(np.float32),
+            OBS_EFFORT: self._effort.astype(np.float32),
             OBS_ENV: self._env_state.astype(np.float32),
         }
 

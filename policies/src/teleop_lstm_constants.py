@@ -42,25 +42,44 @@ OBS_VR = "observation.vr"
 OBS_STATE = "observation.state"
 OBS_TASK = "observation.task"
 OBS_HAND = "observation.hand"
+OBS_EFFORT = "observation.effort"
+OBS_DISTURBANCE = "observation.disturbance"
 ACTION = "action"
 
 VR_DIM = 2 * (3 + 4)  # per hand: target position (3, m) + quaternion wxyz (4)
 STATE_DIM = 2 * N_JOINTS  # joint positions (rad), then velocities (rad/s)
 TASK_DIM = len(TASKS) + 2 + 1  # task one-hot, gripper commands in [0, 1] (2), engaged flag
 HAND_DIM = 2 * (3 + 4)  # per hand: measured palm position (3, m) + quaternion wxyz (4)
+EFFORT_DIM = N_JOINTS  # mean motor torque of the previous control tick (N·m)
+DISTURBANCE_DIM = N_JOINTS  # the disturbance observer's external-torque estimate (N·m)
 ACTION_DIM = 2 * N_JOINTS  # joint position targets (rad), then feed-forward torques (N·m)
 
-POLICY_INPUTS: tuple[str, ...] = (OBS_VR, OBS_STATE, OBS_TASK, OBS_HAND)
+POLICY_INPUTS: tuple[str, ...] = (
+    OBS_VR,
+    OBS_STATE,
+    OBS_TASK,
+    OBS_HAND,
+    OBS_EFFORT,
+    OBS_DISTURBANCE,
+)
 """The features a policy may read, in this order; everything else in a dataset is not an input.
 ``observation.hand`` is the palm pose that forward kinematics gives for the measured joint
 positions of ``observation.state`` (what the robot's own kinematics reports, never a true pose
-the robot could not know); a policy may leave it out (``teleop_lstm``'s ``hand_input``)."""
+the robot could not know); a policy may leave it out (``teleop_lstm``'s ``hand_input``).
+``observation.effort`` is the mean torque the motors applied during the previous control tick
+(what joint current sensing reports; zeros on an episode's first tick), LeRobot's name for joint
+effort; ``teleop_lstm`` reads it with ``effort_input``. ``observation.disturbance`` is the
+generalised-momentum observer's estimate of the external joint torque from those two (the
+nominal arm model, no privileged state; zeros on an episode's first tick), read with
+``disturbance_input``."""
 
 POLICY_FEATURE_DIMS: dict[str, int] = {
     OBS_VR: VR_DIM,
     OBS_STATE: STATE_DIM,
     OBS_TASK: TASK_DIM,
     OBS_HAND: HAND_DIM,
+    OBS_EFFORT: EFFORT_DIM,
+    OBS_DISTURBANCE: DISTURBANCE_DIM,
     ACTION: ACTION_DIM,
 }
 """Length of each policy input and of the action (every one a flat float32 vector)."""

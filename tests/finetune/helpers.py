@@ -56,8 +56,11 @@ def tiny_stats(seed: int = 0) -> dict[str, dict[str, np.ndarray]]:
     act_mean = np.r_[state_mean[:14], rng.normal(0.0, 1.0, 14)]
     act_std = np.r_[np.full(14, 0.25), np.full(14, 2.0)]
     f = np.float32
+    torque = {"mean": rng.normal(0.0, 1.0, 14).astype(f), "std": np.full(14, 1.5, f)}
     return {
         "observation.state": {"mean": state_mean.astype(f), "std": state_std.astype(f)},
+        "observation.effort": torque,
+        "observation.disturbance": {"mean": torque["mean"] * 0.1, "std": np.full(14, 0.8, f)},
         "action": {"mean": act_mean.astype(f), "std": act_std.astype(f)},
     }
 
@@ -116,6 +119,7 @@ class FakeVecEnv:
             "observation.hand": hand.reshape(n, 14).astype(np.float32),
             "observation.state": self.rng.normal(0.0, 0.3, (n, 28)).astype(np.float32),
             "observation.task": task.astype(np.float32),
+            "observation.effort": self.rng.normal(0.0, 1.0, (n, 14)).astype(np.float32),
             "observation.environment_state": np.zeros((n, 16), np.float32),
         }
 

@@ -139,3 +139,60 @@ def test_carry_row_helpers(loaded) -> None:
         torch.testing.assert_close(a, b)
     for a, b in zip(carry_rows(out, [0, 1]), carry_rows(c, [0, 1]), strict=True):
         torch.testing.assert_close(a, b)
+
+
+@pytest.fixture(scope="module")
+def torque_policy(tmp_path_factory) -> str:
+    """A tiny policy that reads observation.effort and observation.disturbance."""
+    from helpers import make_tiny_policy_folder
+
+    folder = tmp_path_factory.mktemp("torque") / "pretrained_model"
+    return str(make_tiny_policy_folder(folder, effort_input=True, disturbance_input=True))
+
+
+def test_the_torque_inputs_are_normalised_as_the_processors_do(torque_policy, tiny_policy) -> None:
+    policy, pre, post = load_pretrained(torque_policy)
+    norm = Normaliser.from_processors(pre, post)
+    rng = np.random.default_rng(3)
+    x = {k: rng.normal(0.0, 3.0, (4, 14)).astype(np.float32) for k in ("effort", "disturbance")}
+    batch = {
+        "observation.state": torch.zeros(4, 28),
+        "observation.vr": torch.zeros(4, 14),
+        "observation.task": torch.zeros(4, 6),
+        **{f"observation.{k}": torch.from_numpy(v) for k, v in x.items()},
+    }
+    out = pre(batch)
+    for k, v in x.items():
+        got = norm.torque_input(f"observation.{k}", torch.from_numpy(v))
+        torch.testing.assert_close(got, out[f"observation.{k}"], atol=1e-5, rtol=1e-6)
+    plain = Normaliser.from_processors(*load_pretrained(tiny_policy)[1:])
+    with pytest.raises(ValueError, match="has no statistics for it"):
+        plain.torque_input("observation.effort", torch.zeros(1, 14))
+
+
+def test_the_worker_runs_one_observer_per_slot(torque_policy) -> None:
+    """observation.disturbance in the rollout: each slot's own DisturbanceFeature over that
+    slot's observations, restarted where its episode starts (the env does not provide it)."""
+    from helpers import FakeVecEnv, standin_spec
+
+    from finetune.rollout import RolloutWorker
+    from teleop_data.dob import DisturbanceFeature
+
+    w = RolloutWorker(standin_spec(torque_policy, num_envs=3), env=FakeVecEnv(3))
+    ref = [DisturbanceFeature() for _ in range(3)]
+    rng = np.random.default_rng(0)
+    for t in range(6):
+        obs = {
+            "observation.state": rng.normal(0.0, 0.3, (3, 28)),
+            "observation.effort": rng.normal(0.0, 2.0, (3, 14)),
+        }
+        starts = np.array([t == 0, t in (0, 3), t == 0])
+        w._add_disturbance(obs, starts)
+        for k in range(3):
+            if starts[k]:
+                ref[k].reset()
+            want = ref[k].update(obs["observation.state"][k], obs["observation.effort"][k])
+            np.testing.assert_array_equal(
+                obs["observation.disturbance"][k], want.astype(np.float32)
+            )
+    assert np.abs(obs["observation.disturbance"]).max() > 0.0

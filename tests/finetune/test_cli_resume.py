@@ -124,6 +124,7 @@ def test_kill_then_resume_continues_and_reloads(tiny_policy: Path, tmp_path: Pat
             np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]),
         ),
         environment_state=np.zeros(16),
+        effort=np.zeros(14),
     )
     q, tau = ctrl.act(obs, np.array([True, True]))
     assert np.isfinite(q).all() and np.isfinite(tau).all()

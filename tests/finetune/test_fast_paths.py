@@ -85,9 +85,12 @@ def test_bc_shares_the_actors_context(tiny_policy) -> None:
     w = RolloutWorker(spec(tiny_policy), env=FakeVecEnv(3))
     assert not w._bc_own_context  # one folder: one config
     obs, _ = w.env.reset(seed=0)
-    vr, _, task, hand = w._inputs(obs)
+    vr, _, task, hand, effort, dist = w._inputs(obs)
     torch.testing.assert_close(
-        w.bc.context(task, vr, hand), w.actor.context(task, vr, hand), rtol=0.0, atol=0.0
+        w.bc.context(task, vr, hand, effort, dist),
+        w.actor.context(task, vr, hand, effort, dist),
+        rtol=0.0,
+        atol=0.0,
     )
 
 

@@ -62,6 +62,8 @@ def random_frames(n: int, batch: int = 2, seed: int = 0) -> list[dict[str, torch
                 "observation.hand": hand.reshape(batch, 14),
                 "observation.state": torch.randn(batch, 28, generator=g),
                 "observation.task": torch.rand(batch, 6, generator=g),
+                "observation.effort": torch.randn(batch, 14, generator=g),
+                "observation.disturbance": torch.randn(batch, 14, generator=g),
             }
         )
     return frames

@@ -18,6 +18,8 @@ import numpy as np
 from teleop_data.contract import (
     ACTION,
     DYNAMICS_DIM,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
     OBS_STATE,
@@ -92,6 +94,9 @@ def synthetic_episode(rng: np.random.Generator, n: int, task: str) -> dict[str, 
         ),
         # The "measured palm": the target one frame late (the joints lag their targets).
         OBS_HAND: np.concatenate([vr[:1], vr[:-1]]),
+        # The "applied torque" of the tick before: the commanded torque one frame late.
+        OBS_EFFORT: np.concatenate([np.zeros((1, 14)), tau[:-1]]),
+        OBS_DISTURBANCE: 0.5 * np.concatenate([np.zeros((1, 14)), tau[:-1]]) - 0.2 * tau,
         OBS_ENV: env,
         ACTION: np.concatenate([a_q, tau], 1),
         PRIV_WRENCH: rng.normal(0.0, 1.0, (n, 12)),

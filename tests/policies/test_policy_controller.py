@@ -45,6 +45,7 @@ def test_act_returns_float64_and_holds_inactive_arms(tiny_checkpoint: Path) -> N
         task=pack_task("door", np.zeros(2), np.array([True, False])),
         hand=pack_vr(pos - 0.01, quat),
         environment_state=np.zeros(16),
+        effort=np.zeros(14),
     )
     q, tau = ctrl.act(obs, np.array([False, True]))
     assert q.shape == (14,) and tau.shape == (14,) and q.dtype == tau.dtype == np.float64

@@ -39,8 +39,17 @@ def rollout(policy: TeleopLSTMPolicy, frames: list[dict], dtype: str) -> torch.T
         {"tiny": True, "history": 1, "activation": "silu"},
         {"tiny": True, "action_mode": "relative", "relative_action_scale": 1.0},
         {"tiny": True, "prev_action_input": False},
+        {"tiny": False, "effort_input": True, "disturbance_input": True},
     ],
-    ids=["default", "tiny", "2-layer-gelu", "history1-silu", "relative", "no-prev-action"],
+    ids=[
+        "default",
+        "tiny",
+        "2-layer-gelu",
+        "history1-silu",
+        "relative",
+        "no-prev-action",
+        "default-effort",
+    ],
 )
 def test_int8_actions_match_fp32_within_tolerance(kw: dict) -> None:
     torch.manual_seed(0)

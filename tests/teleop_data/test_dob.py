@@ -177,6 +177,7 @@ def test_ik_dob_warns_when_nobody_tells_it_the_torque(caplog) -> None:
             task=pack_task("door", np.zeros(2), np.ones(2, dtype=bool)),
             hand=pack_hand(*sim.hand_poses()),
             environment_state=sim.environment_state(),
+            effort=np.zeros(14),
         )
         q_target, tau = ctrl.act(obs, np.ones(2, dtype=bool))
         sim.step(q_target, tau, np.zeros(2))

@@ -109,6 +109,7 @@ def run_loop(sim: TeleopSim, controller: IKController, offset: np.ndarray, secon
             task=pack_task("pick_place", grippers, active),
             hand=pack_hand(*sim.hand_poses()),
             environment_state=sim.environment_state(),
+            effort=np.zeros(14),
         )
         q_target, tau_ff = controller.act(obs, active)
         controller.sync(q_target)

@@ -154,14 +154,21 @@ def test_yup_to_zup_quat_invalid_gives_nan() -> None:
 
 
 def _slerp_numpy(a, b, t):
-    """quat_slerp as numpy arithmetic (its former body): the float version must match it."""
+    """quat_slerp as numpy arithmetic (its former body): the float version must match it.
+
+    The angle is libm's ``math.acos``, not ``np.arccos``: numpy builds that dispatch SIMD
+    kernels on AVX-512 CPUs give an arccos one ulp away from libm's for ~10 % of inputs
+    (measured on the project VM, AMD EPYC with AVX-512), so there the former body's doubles
+    were the CPU's, not the code's. Everything after the angle is checked bit for bit."""
+    import math
+
     d = float(np.dot(a, b))
     if d < 0.0:
         b, d = -b, -d
     if d > 0.9995:
         q = a + t * (b - a)
         return q / np.linalg.norm(q)
-    th = np.arccos(d)
+    th = math.acos(d)
     return (np.sin((1 - t) * th) * a + np.sin(t * th) * b) / np.sin(th)
 
 

@@ -22,7 +22,11 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 from teleop_lstm_constants import (
     ACTION,
     ACTION_DIM,
+    DISTURBANCE_DIM,
+    EFFORT_DIM,
     HAND_DIM,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_HAND,
     OBS_STATE,
     OBS_TASK,
@@ -50,6 +54,8 @@ def contract_policy_features() -> tuple[dict[str, PolicyFeature], dict[str, Poli
         OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
         OBS_TASK: PolicyFeature(type=FeatureType.STATE, shape=(TASK_DIM,)),
         OBS_HAND: PolicyFeature(type=FeatureType.STATE, shape=(HAND_DIM,)),
+        OBS_EFFORT: PolicyFeature(type=FeatureType.STATE, shape=(EFFORT_DIM,)),
+        OBS_DISTURBANCE: PolicyFeature(type=FeatureType.STATE, shape=(DISTURBANCE_DIM,)),
     }
     outputs = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     return inputs, outputs
@@ -152,6 +158,16 @@ class TeleopLSTMConfig(PreTrainedConfig):
     # the relative output can act on it directly (docs/design.md § Policy, "observation.hand").
     # False: the paper's inputs (the network must learn the arm's kinematics itself).
     hand_input: bool = True
+    # Read observation.effort (the motors' mean torque of the previous tick, N·m) into the
+    # context encoder, normalised with the dataset statistics (scale floored at min_std_tau):
+    # with it and the joint history the policy can estimate the external torque the way the
+    # disturbance observer of ik_dob does (docs/design.md § Policy, "observation.effort").
+    # False (the default, and every checkpoint saved before it): not an input.
+    effort_input: bool = False
+    # Read observation.disturbance (the disturbance observer's estimate of the external joint
+    # torque, N·m, from the measured joints and the effort with the nominal arm model) into the
+    # context encoder, normalised like observation.effort. False: not an input.
+    disturbance_input: bool = False
     # m and rad per unit of the tracking-error inputs (hand_input).
     hand_error_scale_m: float = 0.02
     hand_error_scale_rad: float = 0.1
@@ -216,7 +232,13 @@ class TeleopLSTMConfig(PreTrainedConfig):
                 f"TeleopLSTMConfig.action_mode must be one of {', '.join(ACTION_MODES)}, "
                 f"got {self.action_mode!r}"
             )
-        for name in ("prev_action_input", "fast_windows", "hand_input"):
+        for name in (
+            "prev_action_input",
+            "fast_windows",
+            "hand_input",
+            "effort_input",
+            "disturbance_input",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"TeleopLSTMConfig.{name} must be true or false, got {getattr(self, name)!r}"
@@ -304,7 +326,12 @@ class TeleopLSTMConfig(PreTrainedConfig):
     @property
     def policy_inputs(self) -> tuple[str, ...]:
         """The input features this configuration reads, in contract order."""
-        return tuple(k for k in POLICY_INPUTS if self.hand_input or k != OBS_HAND)
+        skip = {OBS_HAND} if not self.hand_input else set()
+        if not self.effort_input:
+            skip.add(OBS_EFFORT)
+        if not self.disturbance_input:
+            skip.add(OBS_DISTURBANCE)
+        return tuple(k for k in POLICY_INPUTS if k not in skip)
 
     def validate_features(self) -> None:
         """Keep only the policy inputs this configuration reads and check their shapes (and the
@@ -313,6 +340,13 @@ class TeleopLSTMConfig(PreTrainedConfig):
         have = dict(self.input_features or {})
         wanted = self.policy_inputs
         missing = [k for k in wanted if k not in have]
+        for key, flag in ((OBS_EFFORT, "effort_input"), (OBS_DISTURBANCE, "disturbance_input")):
+            if missing == [key]:
+                raise ValueError(
+                    f"teleop_lstm with {flag}=true reads {key}, absent here (have: "
+                    f"{', '.join(have)}): a dataset converted before it needs convert-sessions "
+                    f"again (or --policy.{flag}=false)"
+                )
         if missing == [OBS_HAND]:
             raise ValueError(
                 f"teleop_lstm with hand_input=true reads {OBS_HAND}, absent here (have: "

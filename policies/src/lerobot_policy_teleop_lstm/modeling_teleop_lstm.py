@@ -13,11 +13,15 @@ Per control frame (50 Hz) the network sees
   changes carry the operator's motion independently of where the hand happens to be.
 - **Proprioception** (``history`` × 56): joint positions, velocities and the previous action, for
   the current frame and the ``history − 1`` before it, newest first (normalised units).
-- **Context** (6 or 18): ``observation.task`` as it is and, with ``hand_input``, the tracking
+- **Context** (6, + 12, + 14): ``observation.task`` as it is; with ``hand_input``, the tracking
   error of each hand (12, :func:`hand_error`): the VR target against ``observation.hand``, the
   palm pose forward kinematics gives for the measured joints. Without it the network has to
   learn the arm's kinematics to know how far the hand is from its target (the paper's inputs);
-  with it the relative output can act on the error it sees (docs/design.md § Policy).
+  with it the relative output can act on the error it sees (docs/design.md § Policy). With
+  ``effort_input``, ``observation.effort`` (14, normalised): the motors' mean torque of the
+  previous tick, from which (with the joint history) an external push can be told apart from
+  the arm's own dynamics, as the disturbance observer of ``ik_dob`` does; with
+  ``disturbance_input``, ``observation.disturbance`` (14, normalised): that observer's estimate.
 
 Encoders → concatenation → MLP trunk (512, 256) → LSTM → head → the mean of a Gaussian over the
 normalised action (14 joint position targets, 14 feed-forward torques); a learned, state-independent
@@ -47,6 +51,10 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from teleop_lstm_constants import (
     ACTION,
     ACTION_DIM,
+    DISTURBANCE_DIM,
+    EFFORT_DIM,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
     OBS_HAND,
     OBS_STATE,
     OBS_TASK,
@@ -271,13 +279,63 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
 
     @property
     def context_dim(self) -> int:
-        """Width of the context encoder's input: 6, or 18 with ``hand_input``."""
-        return TASK_DIM + (HAND_ERROR_FEATURES if self.config.hand_input else 0)
+        """Width of the context encoder's input: 6, + 12 with ``hand_input``, + 14 with
+        ``effort_input``, + 14 with ``disturbance_input``."""
+        c = self.config
+        return (
+            TASK_DIM
+            + HAND_ERROR_FEATURES * c.hand_input
+            + EFFORT_DIM * c.effort_input
+            + DISTURBANCE_DIM * c.disturbance_input
+        )
 
-    def context_input(self, task: Tensor, vr: Tensor, hand: Tensor | None) -> Tensor:
+    def context_input(
+        self,
+        task: Tensor,
+        vr: Tensor,
+        hand: Tensor | None,
+        effort: Tensor | None = None,
+        disturbance: Tensor | None = None,
+    ) -> Tensor:
         """The context encoder's input (…, :attr:`context_dim`) from ``observation.task``
         (…, 6), ``observation.vr`` and ``observation.hand`` (…, 14; ignored and may be None
-        without ``hand_input``)."""
+        without ``hand_input``), the normalised ``observation.effort`` and
+        ``observation.disturbance`` (…, 14 each; ignored and may be None without
+        ``effort_input`` / ``disturbance_input``)."""
+        return self.context_tail(self._hand_context(task, vr, hand), effort, disturbance)
+
+    def context_tail(
+        self, ctx: Tensor, effort: Tensor | None, disturbance: Tensor | None
+    ) -> Tensor:
+        """``ctx`` (task and hand error) with the torque inputs the config reads appended."""
+        parts = [ctx]
+        wanted = (
+            (
+                self.config.effort_input,
+                OBS_EFFORT,
+                effort,
+                "the motors' mean torque of the previous tick",
+            ),
+            (
+                self.config.disturbance_input,
+                OBS_DISTURBANCE,
+                disturbance,
+                "the disturbance observer's external-torque estimate",
+            ),
+        )
+        for on, key, x, what in wanted:
+            if not on:
+                continue
+            if x is None:
+                raise ValueError(
+                    f"teleop_lstm with {key.split('.')[1]}_input=True needs {key} (14) among "
+                    f"its inputs: {what} (the rollout and convert-sessions provide it)"
+                )
+            parts.append(x.to(ctx.dtype))
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+    def _hand_context(self, task: Tensor, vr: Tensor, hand: Tensor | None) -> Tensor:
+        """``observation.task`` and, with ``hand_input``, the tracking error (…, 6 or 18)."""
         if not self.config.hand_input:
             return task
         if hand is None:
@@ -290,7 +348,13 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         return torch.cat([task, err], dim=-1)
 
     def _batch_context(self, batch: dict[str, Tensor]) -> Tensor:
-        return self.context_input(batch[OBS_TASK], batch[OBS_VR], batch.get(OBS_HAND))
+        return self.context_input(
+            batch[OBS_TASK],
+            batch[OBS_VR],
+            batch.get(OBS_HAND),
+            batch.get(OBS_EFFORT),
+            batch.get(OBS_DISTURBANCE),
+        )
 
     # ---------------------------------------------------------------- LeRobot API
     def get_optim_params(self):
@@ -572,9 +636,10 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
 
         c = self.config
         lib = self._int8_copy().lib
-        return hand_context(
+        ctx = hand_context(
             lib, batch[OBS_TASK], batch[OBS_VR], hand, c.hand_error_scale_m, c.hand_error_scale_rad
         )
+        return self.context_tail(ctx, batch.get(OBS_EFFORT), batch.get(OBS_DISTURBANCE))
 
     def _step_int8(
         self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None

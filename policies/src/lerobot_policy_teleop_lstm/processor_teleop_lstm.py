@@ -2,9 +2,10 @@
 
 Pre: training windows (``fast_windows``: a training batch's sampled frames → windows from the
 in-memory dataset, :mod:`.windows`; rollout batches pass through) → rename (none) → add a batch
-dimension to unbatched inputs → device → normalise ``observation.state`` and ``action`` with the
-dataset statistics. ``observation.vr`` (metres, unit
-quaternions) and ``observation.task`` (one-hot, [0, 1] values) pass through in their own units.
+dimension to unbatched inputs → device → normalise ``observation.state``, ``observation.effort``
+and ``observation.disturbance`` (when read) and ``action`` with the dataset statistics.
+``observation.vr`` (metres, unit quaternions) and ``observation.task`` (one-hot, [0, 1] values)
+pass through in their own units.
 Post: unnormalise ``action`` → CPU.
 
 The statistics are conditioned once, here, and saved with the checkpoint: the scale of every
@@ -36,20 +37,25 @@ from lerobot.processor import (
     UnnormalizerProcessorStep,
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
-from teleop_lstm_constants import ACTION, N_JOINTS, OBS_STATE
+from teleop_lstm_constants import ACTION, N_JOINTS, OBS_DISTURBANCE, OBS_EFFORT, OBS_STATE
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
 from .windows import TeleopWindowStep
 
-NORMALISED_KEYS: tuple[str, ...] = (OBS_STATE, ACTION)
+NORMALISED_KEYS: tuple[str, ...] = (OBS_STATE, OBS_EFFORT, OBS_DISTURBANCE, ACTION)
+TORQUE_INPUTS: frozenset[str] = frozenset({OBS_EFFORT, OBS_DISTURBANCE})
+"""Observations in N·m, normalised with their scales floored at ``min_std_tau``."""
 
 
 def scale_floor(key: str, dim: int, config: TeleopLSTMConfig) -> np.ndarray:
     """(dim,) floor of the normalisation scale of ``key``: ``min_std`` everywhere, except the
-    feed-forward torques of ``action`` (its last 14 entries), floored at ``min_std_tau`` N·m."""
+    torques, floored at ``min_std_tau`` N·m: the feed-forward torques of ``action`` (its last 14
+    entries), ``observation.effort`` and ``observation.disturbance``."""
     floor = np.full(dim, config.min_std)
     if key == ACTION:
         floor[N_JOINTS:] = config.min_std_tau
+    elif key in TORQUE_INPUTS:
+        floor[:] = config.min_std_tau
     return floor
 
 
@@ -117,7 +123,8 @@ def make_teleop_lstm_pre_post_processors(
                 features=features,
                 norm_map=config.normalization_mapping,
                 stats=stats,
-                normalize_observation_keys={OBS_STATE},
+                normalize_observation_keys={OBS_STATE}
+                | (TORQUE_INPUTS & set(config.input_features)),
             ),
         ],
         output_steps=[

@@ -30,12 +30,20 @@ import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
-from teleop_lstm_constants import ACTION, OBS_HAND, OBS_STATE, POLICY_INPUTS
+from teleop_lstm_constants import (
+    ACTION,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
+    OBS_HAND,
+    OBS_STATE,
+    POLICY_INPUTS,
+)
 
 WINDOW_OBS_KEYS: tuple[str, ...] = POLICY_INPUTS
 """The observation keys the policy may read, windowed by :class:`TeleopWindowStep` (those of
-them the dataset has: ``observation.hand`` is absent from datasets converted before it)."""
-OPTIONAL_OBS_KEYS: frozenset[str] = frozenset({OBS_HAND})
+them the dataset has: ``observation.hand`` and ``observation.effort`` are absent from datasets
+converted before them)."""
+OPTIONAL_OBS_KEYS: frozenset[str] = frozenset({OBS_HAND, OBS_EFFORT, OBS_DISTURBANCE})
 
 
 class WindowStore:
