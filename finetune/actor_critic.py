@@ -42,6 +42,8 @@ from teleop_data.contract import (
     VR_DIM,
     WRENCH_DIM,
 )
+from teleop_data.fileio import FileProblem
+from teleop_data.policy_checkpoint import one_line
 
 POLICY_TYPE = "teleop_lstm"
 N_JOINTS = ACTION_DIM // 2
@@ -87,7 +89,11 @@ def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, An
 
     folder = PolicyController.check_folder(path)
     register_third_party_plugins()
-    config = PreTrainedConfig.from_pretrained(folder)
+    todo = "use a complete teleop_lstm pretrained_model folder"
+    try:
+        config = PreTrainedConfig.from_pretrained(folder)
+    except Exception as e:  # draccus or the config's own checks: one line, naming the file
+        raise FileProblem(folder / "config.json", f"does not parse ({one_line(e)})", todo) from None
     if config.type != POLICY_TYPE:
         raise ValueError(
             f"{folder}: PPO fine-tunes {POLICY_TYPE} policies, this one is {config.type!r}"
@@ -95,13 +101,16 @@ def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, An
     saved_dtype = config.inference_dtype
     config.inference_dtype = "float32"
     config.device = device
-    policy = get_policy_class(config.type).from_pretrained(folder, config=config, strict=True)
+    try:
+        policy = get_policy_class(config.type).from_pretrained(folder, config=config, strict=True)
+        pre, post = make_pre_post_processors(
+            config,
+            pretrained_path=str(folder),
+            preprocessor_overrides={"device_processor": {"device": device}},
+        )
+    except Exception as e:  # shapes, missing keys, damaged processor files
+        raise FileProblem(folder, f"does not load ({one_line(e)})", todo) from None
     policy.saved_inference_dtype = saved_dtype
-    pre, post = make_pre_post_processors(
-        config,
-        pretrained_path=str(folder),
-        preprocessor_overrides={"device_processor": {"device": device}},
-    )
     return policy, pre, post
 
 

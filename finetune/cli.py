@@ -13,7 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import signal
 import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", help="BC teleop_lstm pretrained_model folder to fine-tune")
     p.add_argument("--out", help="output folder (checkpoints, train_log.jsonl)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from checkpoints/last")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run already in --out (its checkpoints, reference, log) with a new one",
+    )
     p.add_argument("--steps", type=int, help="environment steps in all (default 100000)")
     p.add_argument("--tasks", help="all, or a comma-separated list of tasks (default all)")
     p.add_argument(
@@ -103,10 +113,26 @@ def _set(d: dict[str, Any], dotted: str, value: Any) -> None:
 
 def config_from_args(args: argparse.Namespace) -> tuple[FinetuneConfig, bool]:
     """The run's config (from the resumed run's, or the defaults) with the flags applied."""
-    if args.resume:
-        from finetune.checkpoint import last_checkpoint
+    cfg, start = resolve_args(args, say=lambda _m: None)
+    return cfg, start is not None
 
-        base = json.loads((last_checkpoint(args.resume) / "finetune_config.json").read_text())
+
+def resolve_args(
+    args: argparse.Namespace, say: Callable[[str], None]
+) -> tuple[FinetuneConfig, Path | None]:
+    """(the run's config, the checkpoint a resume continues from or None), every input file
+    checked; ValueError (FileProblem) or FileNotFoundError with a one-line message."""
+    start = None
+    if args.resume:
+        from finetune.checkpoint import resume_point
+        from teleop_data.fileio import read_json
+
+        if args.overwrite:
+            raise ValueError(
+                "--overwrite starts a run afresh: give --policy and --out, not --resume"
+            )
+        start = resume_point(args.resume, say)
+        base = read_json(start / "finetune_config.json", "use an earlier checkpoint")
         if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
             raise ValueError(
                 "--resume DIR continues DIR itself: leave --out out, or give the same folder"
@@ -133,23 +159,122 @@ def config_from_args(args: argparse.Namespace) -> tuple[FinetuneConfig, bool]:
         except json.JSONDecodeError:
             value = raw  # a bare string
         _set(base, key, value)
-    return FinetuneConfig.from_dict(base), bool(args.resume)
+    cfg = FinetuneConfig.from_dict(base)
+    if start is not None:
+        _check_steps_left(cfg, start, args.steps)
+    return cfg, start
+
+
+class NothingToDo(Exception):
+    """A resumed run that has already done its steps (exit 0, said in one line)."""
+
+
+def _check_steps_left(cfg: FinetuneConfig, start: Path, steps_flag: int | None) -> None:
+    """ValueError when ``--steps`` is below the steps the run has done; NothingToDo when it
+    has no iteration left."""
+    from teleop_data.fileio import read_json
+
+    state = read_json(start / "train_state.json", "use an earlier checkpoint")
+    done, it = int(state["steps"]), int(state["iteration"])
+    if steps_flag is not None and steps_flag < done:
+        raise ValueError(
+            f"--steps {steps_flag} is below the {done} steps {cfg.out} has done already "
+            f"(checkpoint {start.name}): give --steps above {done} to train on"
+        )
+    if it >= cfg.iterations:
+        raise NothingToDo(
+            f"{cfg.out} has done its {done} steps (checkpoint {start.name}): nothing to do; "
+            f"give --steps above {done} to train on"
+        )
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached the run (``signal_name`` says which)."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`Interrupted` in the block, so both end the run the same
+    way; the same signal again within 1 s is the same request (``uv run`` forwards SIGTERM to a
+    child that the process group's SIGTERM reached too) and is ignored."""
+    seen: dict[int, float] = {}
+
+    def handler(signum: int, _frame: Any) -> None:
+        now = time.monotonic()
+        if now - seen.get(signum, -math.inf) < 1.0:
+            return
+        seen[signum] = now
+        raise Interrupted(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _kept(out: str) -> str:
+    """What a stopped run left in ``out``, and how to go on (one line's end)."""
+    from finetune.checkpoint import checkpoints_dir
+
+    link = checkpoints_dir(out) / "last"
+    if not link.exists():
+        return f"no checkpoint was written yet in {out}; start it again with the same command"
+    return (
+        f"kept checkpoint {link.resolve().name} in {out}; continue with finetune-ppo --resume {out}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        cfg, resume = config_from_args(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"finetune-ppo: {e}", file=sys.stderr)
-        return 2
-    from finetune.train import train
+
+    def say(message: str) -> None:
+        print(f"finetune-ppo: {message}", file=sys.stderr)
 
     try:
-        last = train(cfg, resume=resume, quiet=args.quiet, verbose=args.verbose)
-    except (ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
-        print(f"finetune-ppo: {e}", file=sys.stderr)
+        with stop_on_signals():
+            return _run(args, say)
+    except Interrupted as e:
+        out = args.resume or args.out
+        say(f"stopped by {e.signal_name}; {_kept(out)}")
+        return 143 if e.signal_name == "SIGTERM" else 130
+
+
+def _run(args: argparse.Namespace, say: Callable[[str], None]) -> int:
+    try:
+        cfg, start = resolve_args(args, say)
+    except NothingToDo as e:
+        say(str(e))
+        return 0
+    except (ValueError, FileNotFoundError) as e:
+        say(str(e))
         return 2
+    from finetune.train import train
+    from teleop_data.robot import RobotModelError
+
+    try:
+        last = train(
+            cfg,
+            resume=start is not None,
+            quiet=args.quiet,
+            verbose=args.verbose,
+            start=start,
+            overwrite=args.overwrite,
+        )
+    except (ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
+        say(str(e))
+        return 2
+    except RobotModelError as e:
+        say(str(e))
+        return 1
+    except OSError as e:  # a checkpoint that could not be written (a full disk)
+        say(f"cannot write into {cfg.out} ({e.strerror or e}); {_kept(cfg.out)}")
+        return 1
     print(f"last checkpoint: {last / 'pretrained_model'}")
     return 0
 

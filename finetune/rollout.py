@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import signal
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -456,7 +457,11 @@ class LocalBackend:
 
 
 def _worker_main(spec: WorkerSpec, conn: Any) -> None:
-    """Process entry: build a worker, then answer ``collect`` requests until ``None``."""
+    """Process entry: build a worker, then answer ``collect`` requests until ``None``. SIGINT
+    and SIGTERM are the learner's to handle (a Ctrl-C reaches the whole process group): it
+    stops its workers itself, so they ignore both."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
     try:
         worker = RolloutWorker(spec)
         conn.send(("ready", None))

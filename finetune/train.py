@@ -29,6 +29,7 @@ from finetune.curriculum import Curriculum
 from finetune.rewards import TERMS
 from finetune.rollout import RolloutRequest, config_worker_specs, make_backend
 from finetune.storage.rollout_storage import Trajectories, build_sequences
+from teleop_data.fileio import check_output_dir
 from teleop_data.vec_env import available_cores
 
 LOG_NAME = "train_log.jsonl"
@@ -211,30 +212,36 @@ def iteration_record(traj: Trajectories, weights: dict[str, float]) -> dict[str,
 
 
 def train(
-    cfg: FinetuneConfig, resume: bool = False, quiet: bool = False, verbose: bool = False
+    cfg: FinetuneConfig,
+    resume: bool = False,
+    quiet: bool = False,
+    verbose: bool = False,
+    *,
+    start: Path | None = None,
+    overwrite: bool = False,
 ) -> Path:
     """Run (or continue) the fine-tuning described by ``cfg``; returns the last checkpoint.
-    ``quiet``: no progress bar; ``verbose``: keep the safety layer's per-tick warnings."""
+    ``quiet``: no progress bar; ``verbose``: keep the safety layer's per-tick warnings.
+    ``resume``: continue from ``start`` (default :func:`finetune.checkpoint.resume_point`);
+    else a new run, into a folder of another run only with ``overwrite`` (which replaces it)."""
     out = Path(cfg.out)
     if resume:
-        last = ckpt.last_checkpoint(out)
-        ckpt.remove_partial(out)
-        ref = out / "reference" / "pretrained_model"
-        learner = Learner(cfg, last / "pretrained_model", init_std=False)
-        learner.load(last)
-        ckpt.truncate_log(out / LOG_NAME, learner.iteration)
-    else:
-        if ckpt.checkpoints_dir(out).exists():
-            raise FileExistsError(
-                f"{out} already holds checkpoints: continue it with --resume "
-                f"{out}, or choose another --out"
-            )
-        from teleop_data.controllers import PolicyController
+        learner, ref = resumed_learner(cfg, start or ckpt.resume_point(out))
+        return run_learner(learner, ref, quiet, verbose)
+    learner, ref = new_learner(cfg, overwrite)
+    try:
+        return run_learner(learner, ref, quiet, verbose)
+    except BaseException:
+        if not ckpt.step_folders(out):  # nothing kept yet: leave nothing to block the next start
+            ckpt.clear_run(out)
+        raise
 
-        PolicyController.check_folder(cfg.policy)  # a clear error before anything is written
-        out.mkdir(parents=True, exist_ok=True)
-        ref = ckpt.copy_reference(cfg.policy, out)
-        learner = Learner(cfg, ref)
+
+def run_learner(learner: Learner, ref: Path, quiet: bool, verbose: bool) -> Path:
+    """Iterate ``learner`` to its config's steps (rollout workers built on the reference policy
+    ``ref``), a checkpoint every ``checkpoint_every`` iterations and at the end; the last."""
+    cfg = learner.cfg
+    out = Path(cfg.out)
     torch.set_num_threads(cfg.torch_threads)  # resolved by the learner
     cfg.save(out / "finetune_config.json")
     backend = make_backend(
@@ -275,6 +282,41 @@ def train(
         bar.close()
         backend.close()
     return last_folder or ckpt.last_checkpoint(out)
+
+
+def resumed_learner(cfg: FinetuneConfig, last: Path) -> tuple[Learner, Path]:
+    """The learner of a resumed run at checkpoint ``last`` (checked by ``resume_point``), and
+    the run's reference policy (checked here, before anything loads)."""
+    out = Path(cfg.out)
+    check_output_dir(out, "--resume")
+    ref = out / "reference" / "pretrained_model"
+    todo = f"the run's reference policy is damaged: start afresh with --out {out} --overwrite"
+    ckpt.check_pretrained(ref, todo)
+    ckpt.remove_partial(out)
+    learner = Learner(cfg, last / "pretrained_model", init_std=False)
+    learner.load(last)
+    ckpt.truncate_log(out / LOG_NAME, learner.iteration)
+    return learner, ref
+
+
+def new_learner(cfg: FinetuneConfig, overwrite: bool) -> tuple[Learner, Path]:
+    """The learner of a new run: the policy's files and ``--out`` checked, the folder claimed
+    (``run.json``), the policy copied to ``reference/``. A start that fails from there on
+    removes what it wrote, so the next start is not blocked by it."""
+    from teleop_data.controllers import PolicyController
+
+    out = Path(cfg.out)
+    policy = PolicyController.check_folder(cfg.policy)  # a clear error before anything is written
+    ckpt.check_pretrained(policy, "use a complete pretrained_model folder")
+    check_output_dir(out, "--out")
+    digest = ckpt.policy_digest(policy)
+    ckpt.claim_run(out, cfg.policy, digest, cfg.to_dict(), overwrite)
+    try:
+        ref = ckpt.copy_reference(policy, out, digest)
+        return Learner(cfg, policy), ref  # the same bytes as ref; errors name the user's folder
+    except BaseException:
+        ckpt.clear_run(out)
+        raise
 
 
 def run_iteration(learner: Learner, backend: Any, first: bool) -> dict[str, Any]:
