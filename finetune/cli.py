@@ -13,16 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import signal
 import sys
-import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from finetune.config import BACKENDS, ENV_KINDS, FinetuneConfig
+from teleop_data.cli.signals import Interrupted, stop_on_signals
 
 FLAG_FIELDS: dict[str, str] = {
     "tasks": "env.tasks",
@@ -188,36 +185,6 @@ def _check_steps_left(cfg: FinetuneConfig, start: Path, steps_flag: int | None) 
         )
 
 
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM reached the run (``signal_name`` says which)."""
-
-    def __init__(self, signal_name: str) -> None:
-        super().__init__(signal_name)
-        self.signal_name = signal_name
-
-
-@contextmanager
-def stop_on_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise :class:`Interrupted` in the block, so both end the run the same
-    way; the same signal again within 1 s is the same request (``uv run`` forwards SIGTERM to a
-    child that the process group's SIGTERM reached too) and is ignored."""
-    seen: dict[int, float] = {}
-
-    def handler(signum: int, _frame: Any) -> None:
-        now = time.monotonic()
-        if now - seen.get(signum, -math.inf) < 1.0:
-            return
-        seen[signum] = now
-        raise Interrupted(signal.Signals(signum).name)
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def _kept(out: str) -> str:
     """What a stopped run left in ``out``, and how to go on (one line's end)."""
     from finetune.checkpoint import checkpoints_dir
@@ -242,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as e:
         out = args.resume or args.out
         say(f"stopped by {e.signal_name}; {_kept(out)}")
-        return 143 if e.signal_name == "SIGTERM" else 130
+        return e.exit_code
 
 
 def _run(args: argparse.Namespace, say: Callable[[str], None]) -> int:

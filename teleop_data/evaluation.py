@@ -19,6 +19,7 @@ import multiprocessing
 import numbers
 import os
 import platform
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -234,7 +235,8 @@ def run_cell(
 
     ``progress(1)`` is called after every finished episode (e.g. ``tqdm.update``). Returns a
     JSON-ready dict (NaN → None) with ``controller`` (the spec), ``label``, ``task``,
-    ``force_n``, ``episodes``,
+    ``force_n``, ``force_cap_n`` (the largest force a hold can apply, |F_max| in N: a larger
+    ``force_n`` is clipped per axis to F_max in every draw), ``episodes``,
     ``seeds``, the aggregates of :data:`CELL_METRICS` (see :func:`teleop_data.metrics.aggregate`
     for their fields and units), ``per_episode`` (each episode's metrics and seed) and ``wall_s``.
 
@@ -256,11 +258,15 @@ def run_cell(
             if progress is not None:
                 progress(1)
     agg = aggregate(metrics)
+    # The largest palm force a hold can apply: each draw is clipped per axis to F_max, so a
+    # force beyond |F_max| (the box corner) is never applied as asked.
+    cap = round(float(np.linalg.norm(loop.sim.f_max, axis=1).max()), 3)
     cell = {
         "controller": spec,
         "label": label,
         "task": task,
         "force_n": float(force_n),
+        "force_cap_n": cap,
         "episodes": episodes,
         "seeds": seeds,
         **{k: agg[k] for k in CELL_METRICS},
@@ -333,6 +339,9 @@ def machine_info() -> dict:
 
 
 def _worker_init(verbose: bool) -> None:
+    # A Ctrl-C reaches the whole process group: the parent stops the workers (terminate), so
+    # they print no KeyboardInterrupt of their own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if not verbose:
         logging.getLogger(_SAFETY_LOGGER).setLevel(logging.ERROR)
 
@@ -492,6 +501,8 @@ def _run_parallel(
                 ctrl, task, force = grid[i]
                 bar.set_postfix_str(f"done {split_label(ctrl)[0]} {task} {force:g} N")
         except BaseException:
+            for proc in list((pool._processes or {}).values()):  # running cells end now
+                proc.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
 
@@ -574,6 +585,31 @@ _HEADER = (
 )
 
 
+def format_force(cell: dict) -> str:
+    """A cell's force as asked, with what was applied where the clip to F_max cut every draw
+    (``1e+09 (≤ 107 applied)``)."""
+    asked, cap = cell["force_n"], cell.get("force_cap_n")
+    if cap is None or asked <= cap:
+        return f"{asked:g}"
+    return f"{asked:g} (≤ {cap:.0f} applied)"
+
+
+def clipped_forces(cells: list[dict]) -> str | None:
+    """One line about the forces that were beyond F_max (None when none was)."""
+    cut = {
+        c["force_n"]: c["force_cap_n"]
+        for c in cells
+        if c.get("force_cap_n") is not None and c["force_n"] > c["force_cap_n"]
+    }
+    if not cut:
+        return None
+    items = ", ".join(f"{a:g} N (at most {b:.0f} N applied)" for a, b in sorted(cut.items()))
+    return (
+        f"--force {items}: beyond a palm's capacity, each draw is clipped per axis to F_max "
+        "(as documented); the table shows what was applied"
+    )
+
+
 def format_table(result: dict) -> str:
     """Markdown table of an :func:`evaluate` result (or a list of cells), one row per cell.
 
@@ -588,7 +624,7 @@ def format_table(result: dict) -> str:
             (
                 c.get("label", c["controller"]),
                 c["task"],
-                f"{c['force_n']:g}",
+                format_force(c),
                 str(c["episodes"]),
                 _success(c["success_rate"]),
                 f"{_num(tr.get('mean'))} / {_num(tr.get('p95'))}",

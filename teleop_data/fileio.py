@@ -49,16 +49,31 @@ def _why(e: OSError) -> str:
 
 
 # ----------------------------------------------------------------------------- outputs
-def _probe(folder: Path, what: str, todo: str) -> None:
+def _dir_problem(path: Path, create: bool) -> str | None:
+    """What keeps the folder ``path`` from taking files (None: nothing; made now if ``create``)."""
+    if path.exists() and not path.is_dir():
+        return f"{path} is a file, not a folder"
+    if not path.exists():
+        top = _existing_ancestor(path)
+        if not top.is_dir():
+            return f"{path} cannot be made: {top} is a file, not a folder"
+        if not create:
+            path = top
+        else:
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                return f"{path} cannot be made ({_why(e)})"
     try:
-        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=folder)
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=path)
     except OSError as e:
-        raise FileProblem(folder, f"{what} is not writable ({_why(e)})", todo) from None
+        return f"{path} is not writable ({_why(e)})"
     os.close(fd)
     try:
         os.unlink(probe)
     except OSError:
         pass
+    return None
 
 
 def check_output_dir(path: Path | str, flag: str, create: bool = True) -> Path:
@@ -66,21 +81,13 @@ def check_output_dir(path: Path | str, flag: str, create: bool = True) -> Path:
     be made one (``create``: it is made now), and a file can be created in it. FileProblem
     otherwise. Returns the path."""
     path = Path(path).expanduser()
-    todo = f"choose another {flag}"
-    if path.exists() and not path.is_dir():
-        raise FileProblem(path, f"{flag} exists and is not a folder", todo)
-    if not path.exists():
-        top = _existing_ancestor(path)
-        if not top.is_dir():
-            raise FileProblem(path, f"cannot create {flag}: {top} is a file, not a folder", todo)
-        if not create:
-            _probe(top, f"the folder {flag} {path} would be made in", todo)
-            return path
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise FileProblem(path, f"cannot create {flag} ({_why(e)})", todo) from None
-    _probe(path, f"{flag}", todo)
+    if (problem := _dir_problem(path, create)) is not None:
+        raise FileProblem(
+            path,
+            problem,
+            f"choose another {flag}",
+            message=f"{flag}: {problem}; choose another {flag}",
+        )
     return path
 
 
@@ -89,8 +96,18 @@ def check_output_file(path: Path | str, flag: str) -> Path:
     beside it (its folder is made now if missing). FileProblem otherwise; returns the path."""
     path = Path(path).expanduser()
     if path.is_dir():
-        raise FileProblem(path, f"{flag} is a folder, not a file", f"give a file name to {flag}")
-    check_output_dir(path.parent, f"{flag}'s folder")
+        raise FileProblem(
+            path,
+            "is a folder, not a file",
+            message=f"{flag} {path} is a folder, not a file; give a file name to {flag}",
+        )
+    if (problem := _dir_problem(path.parent, True)) is not None:
+        raise FileProblem(
+            path,
+            problem,
+            f"choose another {flag}",
+            message=f"{flag} {path} cannot be written: {problem}; choose another {flag}",
+        )
     return path
 
 

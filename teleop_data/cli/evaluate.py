@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -139,12 +138,14 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
-def _write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` (parent folders created) through a temporary file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+def _check_outputs(args: argparse.Namespace, folder: bool) -> None:
+    """Every output path proved writable before any episode runs (FileProblem otherwise)."""
+    from teleop_data.fileio import check_output_dir, check_output_file
+
+    if args.out is not None:
+        (check_output_dir if folder else check_output_file)(args.out, "--out")
+    if args.markdown is not None:
+        check_output_file(args.markdown, "--markdown")
 
 
 _SAME_RUN = ("tasks", "forces_n", "episodes", "seed", "operator")
@@ -157,6 +158,7 @@ def _resume(config, folder: Path):
     from dataclasses import asdict, replace
 
     from teleop_data.evaluation import label_slug, split_label
+    from teleop_data.fileio import read_result
 
     want = json.loads(json.dumps(asdict(config)))
     todo, kept = [], []
@@ -165,8 +167,8 @@ def _resume(config, folder: Path):
         if not path.is_file():
             todo.append(entry)
             continue
-        saved = json.loads(path.read_text(encoding="utf-8"))
-        got = saved.get("config") or {}
+        saved = read_result(path, "move it away or drop --resume")
+        got = saved["config"]
         diff = [k for k in _SAME_RUN if got.get(k) != want[k]]
         if got.get("controllers") != [entry]:
             diff.insert(0, "controllers")
@@ -185,9 +187,14 @@ def _resume(config, folder: Path):
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default ``sys.argv[1:]``); returns the exit status.
 
-    Argument errors exit through argparse (status 2).
+    Argument errors exit through argparse (status 2); SIGINT and SIGTERM end the run in one
+    line that says what was kept (status 130, 143).
     """
-    return _run(build_parser().parse_args(argv))
+    from teleop_data.cli.signals import stop_on_signals
+
+    args = build_parser().parse_args(argv)
+    with stop_on_signals():
+        return _run(args)
 
 
 def _config(args: argparse.Namespace):
@@ -218,52 +225,76 @@ def _config(args: argparse.Namespace):
 
 
 def _run(args: argparse.Namespace) -> int:
+    folder = args.out is not None and args.out.suffix != ".json"
     try:
         config = _config(args)
-    except ValueError as e:
-        return _fail(str(e), 2)
-    folder = args.out is not None and args.out.suffix != ".json"
-    if args.resume and not folder:
-        return _fail("--resume needs --out FOLDER (one JSON per controller)", 2)
-    kept: list[dict] = []
-    if args.resume:
-        try:
+        if args.resume and not folder:
+            raise ValueError("--resume needs --out FOLDER (one JSON per controller)")
+        _check_outputs(args, folder)
+        kept: list[dict] = []
+        if args.resume:
             config, kept = _resume(config, args.out)
-        except ValueError as e:
-            return _fail(str(e), 2)
-        if config is None:
-            print(f"every controller is already in {args.out}: nothing to run", file=sys.stderr)
-            return 0
+    except ValueError as e:  # FileProblem too: a bad output path or a damaged saved result
+        return _fail(str(e), 2)
+    if config is None:
+        print(f"every controller is already in {args.out}: nothing to run", file=sys.stderr)
+        return 0
+    writes = _Writes()
     try:
-        result, wall = _evaluate(config, args, folder)
+        result, wall = _evaluate(config, args, folder, writes)
     except SystemExit as e:  # _evaluate's way out with a one-line error
         return int(e.code)
-    from teleop_data.evaluation import format_table
+    from teleop_data.evaluation import clipped_forces, format_table
 
-    table = format_table([c for r in kept for c in r["cells"]] + result["cells"])
+    cells = [c for r in kept for c in r["cells"]] + result["cells"]
+    table = format_table(cells)
     print(table)
+    if (note := clipped_forces(cells)) is not None:
+        print(f"{PROG}: note: {note}", file=sys.stderr)
     if args.out is not None and not folder:
-        _write_json(args.out, result)
+        writes.json(args.out, result)
     if args.markdown is not None:
-        _write(args.markdown, table + "\n")
-        print(f"wrote {args.markdown}", file=sys.stderr)
+        writes.text(args.markdown, table + "\n")
     n = config.n_episodes_total
     print(
         f"{n} episodes in {len(result['cells'])} cells, {wall:.1f} s wall "
         f"({wall / n:.2f} s an episode)",
         file=sys.stderr,
     )
-    return 0
+    return 1 if writes.failed else 0
 
 
-def _write_json(path: Path, result: dict) -> None:
-    from teleop_data.evaluation import nan_to_none
+class _Writes:
+    """The outputs, each written atomically; one that fails goes to a fallback file, named in
+    one line (``failed`` counts them: the exit status is then 1), and the run goes on."""
 
-    _write(path, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
-    print(f"wrote {path}", file=sys.stderr)
+    def __init__(self) -> None:
+        self.failed = 0
+        self.written: list[Path] = []
+
+    def text(self, path: Path, text: str) -> None:
+        from teleop_data.fileio import SavedElsewhere, save_text
+
+        try:
+            save_text(path, text)
+        except OSError as e:  # SavedElsewhere names the fallback file
+            self.failed += 1
+            if not isinstance(e, SavedElsewhere):
+                e = OSError(f"cannot write {path} ({e.strerror or e}), nor a fallback file")
+            _fail(str(e), 1)
+            return
+        self.written.append(path)
+        print(f"wrote {path}", file=sys.stderr)
+
+    def json(self, path: Path, result: dict) -> None:
+        from teleop_data.evaluation import nan_to_none
+
+        self.text(path, json.dumps(nan_to_none(result), indent=2, allow_nan=False) + "\n")
 
 
-def _evaluate(config, args: argparse.Namespace, folder: bool) -> tuple[dict, float]:
+def _evaluate(
+    config, args: argparse.Namespace, folder: bool, writes: _Writes
+) -> tuple[dict, float]:
     """Run the evaluation (each controller saved into the --out folder as soon as it is done);
     (result, wall s). Exits through SystemExit(code) after a one-line error."""
     # The heavy imports (MuJoCo, mink) only once the arguments are known to be good.
@@ -271,7 +302,7 @@ def _evaluate(config, args: argparse.Namespace, folder: bool) -> tuple[dict, flo
     from teleop_data.robot import RobotModelError
 
     def save(slug: str, part: dict) -> None:
-        _write_json(args.out / f"{slug}.json", part)
+        writes.json(args.out / f"{slug}.json", part)
 
     kwargs = {"progress": not args.no_progress, "on_controller": save if folder else None}
     t0 = time.perf_counter()
@@ -288,8 +319,14 @@ def _evaluate(config, args: argparse.Namespace, folder: bool) -> tuple[dict, flo
             result = evaluate(config, **kwargs)
     except (RobotModelError, NotImplementedError, OSError) as e:  # OSError: policy:PATH
         raise SystemExit(_fail(str(e), 1)) from None
-    except KeyboardInterrupt:
-        raise SystemExit(_fail("interrupted", 130)) from None
+    except KeyboardInterrupt as e:
+        from teleop_data.cli.signals import EXIT_CODES, signal_name
+
+        kept = ", ".join(str(p) for p in writes.written)
+        again = "; the same command with --resume runs only the others"
+        what = f"kept {kept}{again}" if kept else "nothing was written"
+        name = signal_name(e)
+        raise SystemExit(_fail(f"stopped by {name}; {what}", EXIT_CODES[name])) from None
     return result, time.perf_counter() - t0
 
 

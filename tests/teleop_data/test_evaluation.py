@@ -33,6 +33,7 @@ CELL_KEYS = {
     "label",
     "task",
     "force_n",
+    "force_cap_n",
     "episodes",
     "seeds",
     *CELL_METRICS,
