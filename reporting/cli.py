@@ -10,7 +10,6 @@ JSON-lines log).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -91,22 +90,49 @@ def _fail(message: str, code: int) -> int:
 
 
 def _write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(text.encode("utf-8"))
-    os.replace(tmp, path)
+    """``text`` into ``path`` atomically; a fallback file if that fails (SavedElsewhere)."""
+    from teleop_data.fileio import save_text
+
+    save_text(path, text)
+
+
+_OUTPUTS = {
+    "tables": (("out", "--out"), ("insert", "--insert")),
+    "figures": (),
+    "episode": (("png", "--png"), ("save", "--save")),
+    "curve": (("out", "--out"),),
+}
+"""The file outputs of each subcommand (attribute, flag), checked before any work."""
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every output of ``args`` proved writable (FileProblem otherwise)."""
+    from teleop_data.fileio import check_output_dir, check_output_file
+
+    for attr, flag in _OUTPUTS[args.command]:
+        if getattr(args, attr) is not None:
+            check_output_file(getattr(args, attr), flag)
+    if args.command == "figures":
+        check_output_dir(args.outdir, "--outdir")
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    from teleop_data.fileio import FileProblem
     from teleop_data.report import ReportError
 
     args = build_parser().parse_args(argv)
+    try:
+        _check_outputs(args)
+    except FileProblem as e:
+        return _fail(str(e), 2)
     try:
         return {"tables": _tables, "figures": _figures, "episode": _episode, "curve": _curve}[
             args.command
         ](args)
     except ReportError as e:
+        return _fail(str(e), 1)
+    except OSError as e:  # a write that failed after the checks (SavedElsewhere names the copy)
         return _fail(str(e), 1)
 
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from teleop_data.evaluation import format_mean_ci, format_number, format_success
+from teleop_data.fileio import FileProblem, read_result
 from teleop_data.metrics import mean_ci95, paired_difference, wilson_interval
 
 CLASSICAL_ORDER: tuple[str, ...] = ("ik", "ik_gravity", "ik_dob")
@@ -118,11 +119,9 @@ def load_cells(paths: Iterable[str | Path]) -> Results:
     seen: dict[tuple[str, str, float], str] = {}
     for f in _json_files(paths):
         try:
-            data = json.loads(f.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as e:
-            raise ReportError(f"{f}: not readable JSON ({e})") from None
-        if not isinstance(data, dict) or not isinstance(data.get("cells"), list):
-            raise ReportError(f"{f}: not an `evaluate --out` result (no 'cells' list)")
+            data = read_result(f, "pass only `evaluate --out` results")
+        except FileProblem as e:
+            raise ReportError(str(e)) from None
         for raw in data["cells"]:
             cell = _cell(f, raw)
             key = (cell.label, cell.task, cell.force_n)
