@@ -214,3 +214,20 @@ def test_sigint_keeps_the_state_in_one_line(tiny_policy: Path, tmp_path: Path) -
         f"finetune-ppo --resume {out}"
     )
     ckpt.check_checkpoint(kept)  # whole
+
+
+@pytest.mark.parametrize(
+    ("out", "message"),
+    [
+        ("afile", "--out: {t}/afile is a file, not a folder; choose another --out"),
+        ("afile/run", "--out: {t}/afile/run cannot be made: {t}/afile is a file, not a folder; "
+         "choose another --out"),
+    ],
+)  # fmt: skip
+def test_unusable_out_refused_at_the_start(
+    tiny_policy: Path, tmp_path: Path, capsys: pytest.CaptureFixture, out: str, message: str
+) -> None:
+    (tmp_path / "afile").write_text("keep me")
+    assert main(args(tiny_policy, tmp_path / out)) == 2
+    assert one_line(capsys) == "finetune-ppo: " + message.format(t=tmp_path)
+    assert (tmp_path / "afile").read_text() == "keep me"
