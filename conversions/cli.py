@@ -159,6 +159,21 @@ def convert_main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"convert-sessions: {missing[0]}: no such folder or file", file=sys.stderr)
         return EXIT_USAGE
+    from conversions.errors import ConversionError
+    from conversions.verify import verify_existing
+    from teleop_data.fileio import FileProblem, check_output_folder_beside
+
+    try:
+        check_output_folder_beside(args.root, "--root")  # built beside it, renamed into place
+    except FileProblem as e:
+        print(f"convert-sessions: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.append:
+            verify_existing(args.root)  # a damaged dataset is refused within a second
+    except ConversionError as e:
+        print(f"convert-sessions: {e}", file=sys.stderr)
+        return EXIT_FAILED
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
     _quiet_video_probe()
     from conversions.dataset import ConvertConfig, convert_sessions

@@ -44,6 +44,7 @@ from conversions.recording import (
     read_episode,
     read_info,
 )
+from conversions.verify import verify_dataset
 
 WRITERS = ("direct", "lerobot")
 PROVENANCE_FILE = Path("meta") / "provenance.jsonl"
@@ -470,6 +471,7 @@ def _open_target(root: Path, config: ConvertConfig) -> tuple[bool, list[dict]]:
     if not appending:
         return False, []
     _check_compatible(root, _read_info_json(root), config.resample.fps)
+    verify_dataset(root, _read_info_json(root))  # a damaged dataset is refused before any write
     existing = load_provenance(root)
     if len(existing) != int(_read_info_json(root).get("total_episodes", 0)):
         raise ConversionError(

@@ -111,6 +111,22 @@ def check_output_file(path: Path | str, flag: str) -> Path:
     return path
 
 
+def check_output_folder_beside(path: Path | str, flag: str) -> Path:
+    """Prove that the folder ``path`` (given as ``flag``) can be built beside itself and renamed
+    into place: it is not a file, and its parent folder takes files (made now if missing)."""
+    path = Path(path).expanduser()
+    todo = f"choose another {flag}"
+    if path.exists() and not path.is_dir():
+        raise FileProblem(
+            path, "is a file", message=f"{flag} {path} is a file, not a folder; {todo}"
+        )
+    if (problem := _dir_problem(path.parent, True)) is not None:
+        raise FileProblem(
+            path, problem, todo, message=f"{flag} {path} cannot be written: {problem}; {todo}"
+        )
+    return path
+
+
 def _existing_ancestor(path: Path) -> Path:
     p = path.absolute()
     while not p.exists() and p != p.parent:
