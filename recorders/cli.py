@@ -217,8 +217,11 @@ def record_main(argv: list[str] | None = None) -> int:
         # WebXRConfig names its fields: say the flags instead.
         text = re.sub(r"WebXRConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(e))
         return _fail(prog, text, 2)
-    from recorders.recorder import RecorderConfig, RecorderError
-    from recorders.session import RecordSession, SessionConfig, SessionError
+    try:  # MuJoCo's import runs a subprocess: no file descriptor left is one line too
+        from recorders.recorder import RecorderConfig, RecorderError
+        from recorders.session import RecordSession, SessionConfig, SessionError
+    except OSError as e:
+        return _fail(prog, f"cannot start: {e.strerror or e}; raise the open-file limit", 1)
 
     try:
         config = SessionConfig(

@@ -53,6 +53,18 @@ class RecorderError(RuntimeError):
     """The recording writer failed; the message says what happened and what to do."""
 
 
+def _out_of_resources(what: str, e: OSError) -> RecorderError:
+    """A RecorderError for a start-up step that found no file descriptor (or memory) left."""
+    import errno
+    import resource
+
+    hint = "free shared memory (/dev/shm) or lower --queue-size"
+    if e.errno in (errno.EMFILE, errno.ENFILE):
+        soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+        hint = f"the limit is {soft} open files: raise it (ulimit -n 1024)"
+    return RecorderError(f"cannot {what}: {e.strerror or e}; {hint}")
+
+
 @dataclass(frozen=True)
 class RecorderConfig:
     """Queue and file settings. ``queue_slots`` (≥ 2) slots of ``slot_bytes`` (a tick is
@@ -142,9 +154,19 @@ class Recorder:
         self.config = config or RecorderConfig()
         c = self.config
         self._ctx = mp.get_context("spawn")
-        self.ring = ShmRing(c.queue_slots, c.slot_bytes, self._ctx)
-        # A pipe, not a Queue: a Queue's named semaphores would outlive a kill -9.
-        self._results, self._results_w = self._ctx.Pipe(duplex=False)
+        self._results = self._results_w = None
+        self._closed = False
+        self._started = False
+        try:
+            self.ring = ShmRing(c.queue_slots, c.slot_bytes, self._ctx)
+        except OSError as e:
+            raise _out_of_resources("create the recording queue", e) from None
+        try:
+            # A pipe, not a Queue: a Queue's named semaphores would outlive a kill -9.
+            self._results, self._results_w = self._ctx.Pipe(duplex=False)
+        except OSError as e:
+            self.ring.close()
+            raise _out_of_resources("open the writer's pipe", e) from None
         self.anchor_ns = time.time_ns() - time.monotonic_ns()
         self.session_start_ns = self.anchor_ns + time.monotonic_ns()
         self._log_end_ns: int | None = None  # last log_time of the previous episode
@@ -172,9 +194,15 @@ class Recorder:
 
     # ------------------------------------------------------------------ lifetime
     def start(self) -> None:
-        """Start the writer process (about a second; do it while the scene builds)."""
+        """Start the writer process (about a second; do it while the scene builds). A start
+        that fails (no file descriptor or process left) releases the ring and the pipe and
+        raises RecorderError."""
         if not self._started:
-            self._proc.start()
+            try:
+                self._proc.start()
+            except OSError as e:
+                self.close()
+                raise _out_of_resources("start the recording writer process", e) from None
             self._results_w.close()  # the writer holds its own end now
             self._started = True
 
@@ -249,7 +277,9 @@ class Recorder:
                     self._proc.join(5)
         finally:
             self.ring.close()
-            self._results.close()
+            for end in (self._results, self._results_w):
+                if end is not None:
+                    end.close()
 
     def __enter__(self) -> Recorder:
         self.start()

@@ -97,14 +97,19 @@ class ShmRing:
             ) from e
         self.name = name
         self._owner = True
-        self._free = ctx.Semaphore(self.n_slots)
-        self._filled = ctx.Semaphore(0)
-        self._map()
-        names = "\n".join(_sem_name(s) for s in (self._free, self._filled)).encode()
-        self._shm.buf[NAMES_AT : NAMES_AT + len(names)] = names
-        # Touch every page now: a first write into a fresh shared page costs a page fault
-        # (~10 µs in a VM), which would otherwise land on the control loop once per slot.
-        self._slots_f64.fill(0.0)
+        self.stats = self._slots = self._slots_f64 = None
+        try:
+            self._free = ctx.Semaphore(self.n_slots)
+            self._filled = ctx.Semaphore(0)
+            self._map()
+            names = "\n".join(_sem_name(s) for s in (self._free, self._filled)).encode()
+            self._shm.buf[NAMES_AT : NAMES_AT + len(names)] = names
+            # Touch every page now: a first write into a fresh shared page costs a page fault
+            # (~10 µs in a VM), which would otherwise land on the control loop once per slot.
+            self._slots_f64.fill(0.0)
+        except BaseException:  # no semaphore left (file descriptors): release the segment
+            self.close()
+            raise
         self._head = 0  # producer side: next slot to write
         self._tail = 0  # consumer side: next slot to read
         self._seq = 0
@@ -262,7 +267,8 @@ class ShmRing:
         self._shm = None
         try:
             for v in views:
-                v.release()
+                if v is not None:
+                    v.release()
             shm.close()
         except BufferError:  # a view still held elsewhere: the mapping goes with the process
             _keep_alive.append(shm)
