@@ -547,8 +547,10 @@ class RecordSession:
         free_floor = int(self.config.min_free_mb * 2**20) // 4
         if free_bytes(ctx.out) >= free_floor:
             return True
+        from recorders.storage import format_mib
+
         self._stop = "low disk space"
-        self.status.message(f"stopping: less than {free_floor / 2**20:.0f} MiB free in {ctx.out}")
+        self.status.message(f"stopping: less than {format_mib(free_floor)} free in {ctx.out}")
         return False
 
     def _show_status(self, ctx: EpisodeContext, run: _EpisodeRun, now: float) -> None:

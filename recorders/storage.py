@@ -77,11 +77,18 @@ def prepare_output_dir(path: Path, min_free_bytes: int) -> Path:
     free = shutil.disk_usage(path).free
     if free < min_free_bytes:
         raise OutputDirError(
-            f"output folder {path} has {free / 2**20:.0f} MiB free, below the "
-            f"{min_free_bytes / 2**20:.0f} MiB a session needs (--min-free-mb); free space or "
+            f"output folder {path} has {format_mib(free)} free, below the "
+            f"{format_mib(min_free_bytes)} a session needs (--min-free-mb); free space or "
             "choose another --out"
         )
     return path.resolve()
+
+
+def format_mib(n_bytes: float) -> str:
+    """``n_bytes`` in MiB with the digits it needs (``0.5 MiB``, ``2 MiB``, ``1,024 MiB``):
+    a quarter of ``--min-free-mb 2`` is not "0 MiB"."""
+    mib = n_bytes / 2**20
+    return f"{mib:,.0f} MiB" if mib >= 10 else f"{mib:.2g} MiB"
 
 
 def free_bytes(path: Path) -> int:
