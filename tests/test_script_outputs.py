@@ -1,0 +1,70 @@
+"""The scripts check their output folders before any work (issue #26, scripts/outputs.sh): a
+file where a folder belongs, or a folder under a file, is one line and exit 2; nothing runs
+(RUN=false would fail any command the script got to)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def run(script: str, *args: str, **env: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(SCRIPTS / script), *args],
+        env={**os.environ, "RUN": "false", **env},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+@pytest.fixture
+def blocker(tmp_path: Path) -> Path:
+    f = tmp_path / "afile"
+    f.write_text("keep me")
+    return f
+
+
+@pytest.fixture
+def bc(tmp_path: Path) -> Path:
+    d = tmp_path / "bc"
+    d.mkdir()
+    (d / "config.json").write_text(json.dumps({"type": "teleop_lstm"}))
+    return d
+
+
+def one_line(r: subprocess.CompletedProcess) -> str:
+    assert r.returncode == 2, r.stderr
+    assert r.stdout == "" and len(r.stderr.splitlines()) == 1, r.stderr
+    return r.stderr.strip()
+
+
+def test_make_demos(blocker: Path, tmp_path: Path) -> None:
+    rec = str(tmp_path / "rec")
+    assert one_line(run("make-demos", "-n", "1", "-o", str(blocker))) == (
+        f"make-demos: -o: {blocker} is a file, not a folder; choose another -o"
+    )
+    assert one_line(run("make-demos", "-n", "1", "-o", rec, "-r", f"{blocker}/ds")) == (
+        f"make-demos: -r {blocker}/ds cannot be written: {blocker} is a file, not a folder; "
+        "choose another -r"
+    )
+    assert one_line(run("make-demos", "-n", "1", "-o", rec, "-r", str(blocker))) == (
+        f"make-demos: -r: {blocker} is a file, not a folder; choose another -r"
+    )
+    assert blocker.read_text() == "keep me"
+
+
+def test_ppo_scripts(blocker: Path, bc: Path) -> None:
+    assert one_line(run("ppo-experiment", str(bc), OUT=str(blocker))) == (
+        f"ppo-experiment: OUT: {blocker} is a file, not a folder; choose another OUT"
+    )
+    assert one_line(run("ppo-ablations", str(bc), OUT=f"{blocker}/x", VARIANTS="recipe")) == (
+        f"ppo-ablations: OUT: {blocker}/x cannot be made (a file in its path, or no "
+        "permission); choose another OUT"
+    )
