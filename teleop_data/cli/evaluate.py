@@ -190,11 +190,14 @@ def main(argv: list[str] | None = None) -> int:
     Argument errors exit through argparse (status 2); SIGINT and SIGTERM end the run in one
     line that says what was kept (status 130, 143).
     """
-    from teleop_data.cli.signals import stop_on_signals
+    from teleop_data.cli.signals import EXIT_CODES, signal_name, stop_on_signals
 
     args = build_parser().parse_args(argv)
     with stop_on_signals():
-        return _run(args)
+        try:
+            return _run(args)
+        except KeyboardInterrupt as e:  # before or after the episodes (_evaluate says its own)
+            return _fail(f"stopped by {signal_name(e)}", EXIT_CODES[signal_name(e)])
 
 
 def _config(args: argparse.Namespace):
