@@ -301,6 +301,14 @@ def inspect_main(argv: list[str] | None = None) -> int:
     if args.save is not None and args.save.suffix != ".rrd":
         err(f"--save {args.save}: the file name must end in .rrd")
         return EXIT_USAGE
+    if args.save is not None:
+        from teleop_data.fileio import FileProblem, check_output_file
+
+        try:
+            check_output_file(args.save, "--save")  # before the episode is read and drawn
+        except FileProblem as e:
+            err(str(e))
+            return EXIT_USAGE
     if args.episode < 0:
         err(f"--episode must be ≥ 0, got {args.episode}")
         return EXIT_USAGE

@@ -118,3 +118,15 @@ def test_after_an_append_the_dataset_loads(
     last = ds[len(ds) - 1]  # a frame of the appended episode reads back
     assert int(last["episode_index"]) == 2
     assert tuple(last["action"].shape) == (28,)
+
+
+def test_inspect_save_is_checked_first(session, tmp_path: Path, capsys) -> None:
+    from conversions.cli import inspect_main
+
+    (tmp_path / "afile").write_text("keep me")
+    save = tmp_path / "afile" / "x.rrd"
+    assert inspect_main([str(session.files[0]), "--save", str(save)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"inspect-episode: --save {save} cannot be written: {tmp_path / 'afile'} is a file, not "
+        "a folder; choose another --save"
+    )
