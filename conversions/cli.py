@@ -159,6 +159,21 @@ def convert_main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"convert-sessions: {missing[0]}: no such folder or file", file=sys.stderr)
         return EXIT_USAGE
+    from conversions.errors import ConversionError
+    from conversions.verify import verify_existing
+    from teleop_data.fileio import FileProblem, check_output_folder_beside
+
+    try:
+        check_output_folder_beside(args.root, "--root")  # built beside it, renamed into place
+    except FileProblem as e:
+        print(f"convert-sessions: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.append:
+            verify_existing(args.root)  # a damaged dataset is refused within a second
+    except ConversionError as e:
+        print(f"convert-sessions: {e}", file=sys.stderr)
+        return EXIT_FAILED
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
     _quiet_video_probe()
     from conversions.dataset import ConvertConfig, convert_sessions
@@ -286,6 +301,14 @@ def inspect_main(argv: list[str] | None = None) -> int:
     if args.save is not None and args.save.suffix != ".rrd":
         err(f"--save {args.save}: the file name must end in .rrd")
         return EXIT_USAGE
+    if args.save is not None:
+        from teleop_data.fileio import FileProblem, check_output_file
+
+        try:
+            check_output_file(args.save, "--save")  # before the episode is read and drawn
+        except FileProblem as e:
+            err(str(e))
+            return EXIT_USAGE
     if args.episode < 0:
         err(f"--episode must be ≥ 0, got {args.episode}")
         return EXIT_USAGE
