@@ -13,6 +13,9 @@ started at t; at 50 fps grid points are exactly the ticks, at lower rates every 
 - ``observation.disturbance``: the disturbance observer's estimate run over the recorded ticks
   in order (:class:`teleop_data.dob.DisturbanceFeature` on ``observation.state`` and
   ``observation.effort``), what a ``policy:PATH`` that reads it computes in the loop.
+- ``observation.ik``: the IK solution of the frame's ``observation.vr`` targets, the IK (mink)
+  replayed over the recorded ticks as ``ik`` runs it: active arms where the clutch was engaged
+  and the tick not held, integrated from the recorded ``q_command`` of the tick before.
 - ``action``: the joint targets and feed-forward torques the PD received at that tick, after the
   safety layer (what the motors got; the controller's raw command stays in the MCAP); with
   ``action_source="expert"`` instead the expert's command for that tick's observation (the
@@ -50,15 +53,18 @@ from teleop_data.contract import (
     OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
     PRIV_DYNAMICS,
     PRIV_HAND_POSE,
     PRIV_WRENCH,
+    unpack_vr,
 )
 from teleop_data.dob import DisturbanceFeature
 from teleop_data.hand_kinematics import HandKinematics
+from teleop_data.ik import ArmIK
 
 ACTION_SOURCES = ("executed", "expert")
 """Where ``action`` comes from: ``executed`` (what the PD received) or ``expert`` (the labels)."""
@@ -213,6 +219,29 @@ def _hand_kinematics() -> HandKinematics:
 
 
 @functools.cache
+def _arm_ik() -> ArmIK:
+    """One IK solver per process, for ``observation.ik`` (reset at every episode)."""
+    return ArmIK()
+
+
+def ik_solutions(ticks) -> np.ndarray:
+    """(n, 14) ``observation.ik`` per recorded tick (rad): the IK replayed from the episode's
+    first measured joints, each tick solving for its ``observation.vr`` targets with the arms
+    that were engaged and not held, then told the ``q_command`` that tick executed."""
+    ik = _arm_ik()
+    out = np.empty((len(ticks), 14))
+    if not len(ticks):
+        return out
+    ik.reset(ticks.state[0, :14])
+    active = ticks.engaged & ~ticks.held
+    for i in range(len(ticks)):
+        pos, quat = unpack_vr(ticks.vr[i])
+        out[i] = ik.solve(pos, quat, active=active[i])
+        ik.follow(ticks.q_command[i])
+    return out
+
+
+@functools.cache
 def _disturbance() -> DisturbanceFeature:
     """One observer (its nominal arm model) per process, for ``observation.disturbance``."""
     return DisturbanceFeature()
@@ -257,6 +286,7 @@ def build_pieces(
         OBS_ENV: ticks.env[ti],
         OBS_EFFORT: effort[ti],
         OBS_DISTURBANCE: _disturbance().episode(ticks.state, effort)[ti],
+        OBS_IK: ik_solutions(ticks)[ti],
         ACTION: action_values(rec, action_source)[ti],
         PRIV_WRENCH: rec.wrench.wrench[wi],
         PRIV_HAND_POSE: ticks.hand[ti],
@@ -339,6 +369,7 @@ def _resample_piece(
         OBS_ENV: _poses_at(ts, src[OBS_ENV], g, QUAT_SLICES[OBS_ENV]),
         OBS_EFFORT: lerp_at(ts, src[OBS_EFFORT], g),
         OBS_DISTURBANCE: lerp_at(ts, src[OBS_DISTURBANCE], g),
+        OBS_IK: lerp_at(ts, src[OBS_IK], g),
         ACTION: last_at_or_before(ts, src[ACTION], g, max_gap),
         PRIV_WRENCH: lerp_at(ts, src[PRIV_WRENCH], g),
         PRIV_HAND_POSE: _poses_at(ts, src[PRIV_HAND_POSE], g, QUAT_SLICES[PRIV_HAND_POSE]),

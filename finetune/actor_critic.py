@@ -36,6 +36,7 @@ from teleop_data.contract import (
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_ENV,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -129,8 +130,8 @@ class Normaliser:
     action_shift: np.ndarray
     action_scale_in: np.ndarray
     action_scale_out: np.ndarray
-    torque_inputs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
-    """(shift, scale) (14,) of ``observation.effort`` / ``observation.disturbance``, those the
+    extra_inputs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+    """(shift, scale) (14,) of ``observation.effort`` / ``.disturbance`` / ``.ik``, those the
     policy normalises (None or absent: not)."""
 
     @classmethod
@@ -148,7 +149,7 @@ class Normaliser:
         keys = norm.normalize_observation_keys
         torques = {
             k: _affine(norm, k, "STATE")[:2]
-            for k in (OBS_EFFORT, OBS_DISTURBANCE)
+            for k in (OBS_EFFORT, OBS_DISTURBANCE, OBS_IK)
             if k in norm.stats and (keys is None or k in keys)
         }
         return cls(s_shift, s_in, a_shift, a_in, a_out, torques)
@@ -159,16 +160,16 @@ class Normaliser:
             np.float32
         )
 
-    def torque_input(self, key: str, x: Tensor) -> Tensor:
-        """Physical ``observation.effort`` or ``observation.disturbance`` (…, 14) N·m →
-        normalised, as the preprocessor does. ValueError when the folder has no statistics
+    def extra_input(self, key: str, x: Tensor) -> Tensor:
+        """Physical ``observation.effort``, ``observation.disturbance`` (…, 14, N·m) or
+        ``observation.ik`` (rad) → normalised, as the preprocessor does. ValueError when the folder has no statistics
         for ``key``."""
-        if not self.torque_inputs or key not in self.torque_inputs:
+        if not self.extra_inputs or key not in self.extra_inputs:
             raise ValueError(
                 f"the policy reads {key} but its preprocessor has no statistics for it: the "
                 f"checkpoint was not trained on a dataset with {key}"
             )
-        shift, scale = (torch.from_numpy(v) for v in self.torque_inputs[key])
+        shift, scale = (torch.from_numpy(v) for v in self.extra_inputs[key])
         return (x - shift) / scale
 
     def action_to_physical(self, a: np.ndarray) -> np.ndarray:
@@ -312,6 +313,7 @@ class Actor:
         hand: Tensor,
         effort: Tensor | None = None,
         disturbance: Tensor | None = None,
+        ik: Tensor | None = None,
     ) -> Tensor:
         """The policy's context input (B, ·, C) from ``observation.task`` (·, 6),
         ``observation.vr``, ``observation.hand`` (·, 14) and the physical
@@ -320,10 +322,12 @@ class Actor:
         :meth:`sequence_mean` take as ``task`` (the plugin's ``context_input``)."""
         c = self.policy.config
         if effort is not None and getattr(c, "effort_input", False):
-            effort = self.norm.torque_input(OBS_EFFORT, effort)
+            effort = self.norm.extra_input(OBS_EFFORT, effort)
         if disturbance is not None and getattr(c, "disturbance_input", False):
-            disturbance = self.norm.torque_input(OBS_DISTURBANCE, disturbance)
-        return self.policy.context_input(task, vr, hand, effort, disturbance)
+            disturbance = self.norm.extra_input(OBS_DISTURBANCE, disturbance)
+        if ik is not None and getattr(c, "ik_input", False):
+            ik = self.norm.extra_input(OBS_IK, ik)
+        return self.policy.context_input(task, vr, hand, effort, disturbance, ik)
 
     @torch.no_grad()
     def step(self, vr: Tensor, state: Tensor, task: Tensor, carry: Any) -> tuple[Tensor, Any]:

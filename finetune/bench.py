@@ -149,14 +149,14 @@ def rollout_split(worker: Any, ticks: int) -> dict[str, float]:
     for _ in range(ticks):
         env.step(act)
     env_s = time.perf_counter() - t0
-    vr, st, obs_task, hand, effort, dist = worker._inputs(obs)
+    vr, st, obs_task, hand, *extra = worker._inputs(obs)
     carry = bc_carry = start_carry(worker.actor.policy, vr, st)
     t0 = time.perf_counter()
     for _ in range(ticks):
-        task = worker.actor.context(obs_task, vr, hand, effort, dist)
+        task = worker.actor.context(obs_task, vr, hand, *extra)
         _, carry = worker.actor.step(vr, st, task, carry)
         if worker.bc is not None:
-            bc_task = worker.bc.context(obs_task, vr, hand, effort, dist)
+            bc_task = worker.bc.context(obs_task, vr, hand, *extra)
             _, bc_carry = worker.bc.step(vr, st, bc_task, bc_carry)
     pol_s = time.perf_counter() - t0
     return {

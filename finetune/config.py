@@ -20,7 +20,7 @@ ENV_KINDS: tuple[str, ...] = ("auto", "vector", "standin")
 BACKENDS: tuple[str, ...] = ("process", "ray")
 ACTOR_INITS: tuple[str, ...] = ("bc", "scratch")
 ACTOR_TRAINABLE: tuple[str, ...] = ("all", "head", "last_layer")
-DEFAULT_STD_Q_RAD: dict[str, float] = {"absolute": 0.02, "relative": 0.005}
+DEFAULT_STD_Q_RAD: dict[str, float] = {"absolute": 0.02, "relative": 0.005, "ik_residual": 0.005}
 """ActorConfig.std_q_rad when left None, by the BC policy's ``action_mode`` (rad)."""
 
 
@@ -143,7 +143,8 @@ class ActorConfig:
     the BC action scales). None (the default) picks by the BC policy's ``action_mode`` when the
     run starts, and the run's saved config holds the value picked
     (:data:`DEFAULT_STD_Q_RAD`): 0.02 rad for ``absolute`` targets, 0.005 rad for ``relative``
-    ones. The relative policy does not undo per-tick target noise, which accumulates: with
+    and ``ik_residual`` ones (an IK-residual target's IK follows the executed, noisy command,
+    as a relative target follows the measured joints). The relative policy does not undo per-tick target noise, which accumulates: with
     0.02 rad its tracking error grew to 9–20 cm within 400 ticks at 0 N, with 0.005 rad to
     ~6 cm (docs/design.md § Fine-tuning)."""
     std_tau_nm: float = 0.5

@@ -48,12 +48,15 @@ from teleop_data.contract import (
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
     TASKS,
+    unpack_vr,
 )
 from teleop_data.dob import ArmDynamics, DisturbanceFeature
+from teleop_data.ik import ArmIK
 from teleop_data.vec_env import available_cores
 
 
@@ -150,7 +153,10 @@ class RolloutWorker:
         # observation.disturbance, for a policy that reads it: one observer per slot, run on
         # each slot's observations as PolicyController runs it (the env does not provide it).
         self._observers: list[DisturbanceFeature] | None = None
-        if OBS_DISTURBANCE in (policy.config.input_features or {}):
+        reads = policy.config.input_features or {}
+        # observation.ik likewise: one IK per slot, integrated from the executed command.
+        self._iks = [ArmIK() for _ in range(n)] if OBS_IK in reads else None
+        if OBS_DISTURBANCE in reads:
             dynamics = ArmDynamics()
             self._observers = [DisturbanceFeature(dynamics=dynamics) for _ in range(n)]
 
@@ -159,7 +165,9 @@ class RolloutWorker:
         obs, info = self.env.reset(
             seed=seed + self.spec.first_slot, options={"alpha": levels.copy()}
         )
-        self._add_disturbance(obs, np.ones(self.spec.num_envs, dtype=bool))
+        starts = np.ones(self.spec.num_envs, dtype=bool)
+        self._add_disturbance(obs, starts)
+        self._add_ik(obs, info, starts)
         self._obs, self._info = obs, info
         n = self.spec.num_envs
         vr, st = self._inputs(obs)[:2]
@@ -176,12 +184,29 @@ class RolloutWorker:
         st = torch.from_numpy(self.norm.state(obs[OBS_STATE]))
         task = torch.from_numpy(np.asarray(obs[OBS_TASK], np.float32))
         hand = torch.from_numpy(np.asarray(obs[OBS_HAND], np.float32))
-        effort, dist = (obs.get(k) for k in (OBS_EFFORT, OBS_DISTURBANCE))
-        effort, dist = (
-            None if x is None else torch.from_numpy(np.asarray(x, np.float32))
-            for x in (effort, dist)
+        effort, dist, ik = (
+            None if obs.get(k) is None else torch.from_numpy(np.asarray(obs[k], np.float32))
+            for k in (OBS_EFFORT, OBS_DISTURBANCE, OBS_IK)
         )
-        return vr, st, task, hand, effort, dist
+        return vr, st, task, hand, effort, dist, ik
+
+    def _add_ik(self, obs: dict[str, np.ndarray], info: dict, starts: np.ndarray) -> None:
+        """Put ``observation.ik`` (N, 14) into ``obs`` when the policy reads it, as
+        PolicyController computes it: each slot's IK told the command the env executed
+        (``info["q_command"]``), or restarted from the measured joints where ``starts`` (N,)
+        marks an episode's first observation, then solving for this observation's targets with
+        this tick's active arms."""
+        if self._iks is None:
+            return
+        out = np.empty((len(self._iks), 14), dtype=np.float32)
+        for k, ik in enumerate(self._iks):
+            if starts[k]:
+                ik.reset(np.asarray(info["q"][k], dtype=float))
+            else:
+                ik.follow(np.asarray(info["q_command"][k], dtype=float))
+            pos, quat = unpack_vr(np.asarray(obs[OBS_VR][k], dtype=float))
+            out[k] = ik.solve(pos, quat, active=np.asarray(info["active"][k], dtype=bool))
+        obs[OBS_IK] = out
 
     def _add_disturbance(self, obs: dict[str, np.ndarray], starts: np.ndarray) -> None:
         """Put ``observation.disturbance`` (N, 14) into ``obs`` when the policy reads it: each
@@ -226,13 +251,13 @@ class RolloutWorker:
         obs, info = self._obs, self._info
         if t % self.spec.sequence_length == 0:
             buf.carries.append(carry_to_numpy(self.carry))
-        vr, st, obs_task, hand, effort, dist = self._inputs(obs)
-        task = self.actor.context(obs_task, vr, hand, effort, dist)  # stored: the update's input
+        vr, st, obs_task, hand, effort, dist, ik = self._inputs(obs)
+        task = self.actor.context(obs_task, vr, hand, effort, dist, ik)  # the update's input
         prev = self.carry.last_action  # a tensor of the previous step, never written in place
         mean, carry = self.actor.step(vr, st, task, self.carry)
         active = np.asarray(info["active"], dtype=bool)
         mask_np = arm_mask_numpy(active)
-        bc_result = self._bc_start(vr, st, task, obs_task, hand, effort, dist, mean)
+        bc_result = self._bc_start(vr, st, task, obs_task, hand, (effort, dist, ik), mean)
         mask = torch.from_numpy(mask_np)
         noise = torch.randn(mean.shape, generator=gen)
         action = torch.where(mask, mean + self._std * noise, mean)
@@ -247,6 +272,7 @@ class RolloutWorker:
         bc_mean, bc_carry = bc_result()
         done = term | trunc
         self._add_disturbance(nobs, done)  # a done slot's row is its next episode's start
+        self._add_ik(nobs, ninfo, done)
         after = _merge_final(ninfo, done)
         reward, terms = compute_rewards(
             self.spec.reward_weights,
@@ -303,8 +329,7 @@ class RolloutWorker:
         task: torch.Tensor,
         obs_task: torch.Tensor,
         hand: torch.Tensor,
-        effort: torch.Tensor,
-        dist: torch.Tensor | None,
+        extra: tuple[torch.Tensor | None, ...],
         mean: torch.Tensor,
     ) -> tuple[torch.Tensor, Any]:
         """The frozen BC policy's mean (N, 28) and next carry on the tick's inputs (without a
@@ -314,7 +339,7 @@ class RolloutWorker:
         if self.bc is None:
             return mean, None
         if self._bc_own_context:
-            task = self.bc.context(obs_task, vr, hand, effort, dist)
+            task = self.bc.context(obs_task, vr, hand, *extra)
         return self.bc.step(vr, st, task, self.bc_carry)
 
     def _end_episodes(

@@ -34,6 +34,11 @@ Features
     zeros on the first tick). Not part of :class:`Observation`: a controller that reads it
     (``policy:PATH`` with ``disturbance_input``) runs the observer itself, and the converter
     runs the same one over the recorded ticks.
+``observation.ik`` (14)
+    the IK solution (rad) of this tick's accepted VR targets, integrated from the command
+    executed the tick before (:class:`teleop_data.ik.ArmIK` as ``ik`` runs it: the joint
+    target of ``ik``). Not part of :class:`Observation` either: ``policy:PATH`` with
+    ``ik_input`` runs the IK itself, the converter replays it over the recorded ticks.
 ``action`` (28)
     14 joint position targets (rad), then 14 feed-forward torques (N·m).
 ``observation.environment_state`` (16)
@@ -57,9 +62,11 @@ from teleop_lstm_constants import (
     DISTURBANCE_DIM,
     EFFORT_DIM,
     HAND_DIM,
+    IK_DIM,
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -130,6 +137,7 @@ FEATURE_DIMS: dict[str, int] = {
     OBS_HAND: HAND_DIM,
     OBS_EFFORT: EFFORT_DIM,
     OBS_DISTURBANCE: DISTURBANCE_DIM,
+    OBS_IK: IK_DIM,
     OBS_ENV: ENV_STATE_DIM,
     ACTION: ACTION_DIM,
     PRIV_WRENCH: WRENCH_DIM,
@@ -147,6 +155,7 @@ def _feature_names() -> dict[str, list[str]]:
         OBS_HAND: pose,
         OBS_EFFORT: [f"{j}.effort" for j in ARM_JOINTS],
         OBS_DISTURBANCE: [f"{j}.tau_ext" for j in ARM_JOINTS],
+        OBS_IK: [f"{j}.q_ik" for j in ARM_JOINTS],
         OBS_ENV: [
             *(f"box_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),
             *(f"rod_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")),

@@ -19,6 +19,7 @@ from teleop_data.contract import (
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -127,8 +128,7 @@ class IKController:
         return q_target, tau
 
     def sync(self, q_command: np.ndarray) -> None:
-        if not np.array_equal(q_command, self.ik.configuration.q):
-            self.ik.reset(q_command)
+        self.ik.follow(q_command)
 
 
 class DOBController(IKController):
@@ -274,12 +274,16 @@ class PolicyController:
         self._reads_effort = OBS_EFFORT in reads
         # observation.disturbance: the policy's own disturbance observer, fed as ik_dob's is
         self.disturbance = DisturbanceFeature() if OBS_DISTURBANCE in reads else None
+        # observation.ik: the policy's own IK, integrated from the executed command as ik's is
+        self.ik = ArmIK() if OBS_IK in reads else None
 
     def reset(self, q: np.ndarray) -> None:
         self.policy.reset()
         self._hold = np.array(q, dtype=float)
         if self.disturbance is not None:
             self.disturbance.reset()
+        if self.ik is not None:
+            self.ik.reset(q)
 
     def act(self, obs: Observation, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         torch = self._torch
@@ -294,6 +298,9 @@ class PolicyController:
         if self.disturbance is not None:
             est = self.disturbance.update(obs.state, obs.effort)
             batch[OBS_DISTURBANCE] = torch.from_numpy(est.astype(np.float32)[None])
+        if self.ik is not None:
+            q_ik = self.ik.solve(*unpack_vr(obs.vr), active=active)
+            batch[OBS_IK] = torch.from_numpy(q_ik.astype(np.float32)[None])
         with torch.inference_mode():
             action = self.postprocessor(self.policy.select_action(self.preprocessor(batch)))
         q_target, tau_ff = split_action(action[0].numpy())
@@ -304,6 +311,8 @@ class PolicyController:
 
     def sync(self, q_command: np.ndarray) -> None:
         self._hold = np.array(q_command, dtype=float)
+        if self.ik is not None:
+            self.ik.follow(self._hold)
 
 
 def load_policy_controller(path: str, inference_dtype: str | None = None) -> Controller:

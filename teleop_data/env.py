@@ -154,6 +154,7 @@ class G1TeleopEnv(gym.Env):
         info = self._info()
         info["held"] = rec.held
         info["tau"] = rec.tau
+        info["q_command"] = rec.q_command
         return self._to_gym(self._obs), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:

@@ -103,6 +103,12 @@ class ArmIK:
         """Restart the command-space integration from joint positions ``q`` (14,)."""
         self.configuration.update(np.asarray(q, dtype=float).copy())
 
+    def follow(self, q_command: np.ndarray) -> None:
+        """Told the joint command that reached the motors (14,) rad: where the safety layer
+        changed the solution, the integration restarts from what was executed."""
+        if not np.array_equal(q_command, self.configuration.q):
+            self.reset(q_command)
+
     @property
     def q(self) -> np.ndarray:
         """The current IK solution (14,) rad."""

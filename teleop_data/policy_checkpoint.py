@@ -35,6 +35,7 @@ from teleop_data.contract import (
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -246,6 +247,7 @@ def neutral_batch() -> dict[str, Any]:
             (OBS_HAND, vr),
             (OBS_EFFORT, np.zeros(FEATURE_DIMS[OBS_EFFORT])),
             (OBS_DISTURBANCE, np.zeros(FEATURE_DIMS[OBS_DISTURBANCE])),
+            (OBS_IK, np.zeros(FEATURE_DIMS[OBS_IK])),
         )
     }
 

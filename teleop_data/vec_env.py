@@ -570,6 +570,7 @@ class G1TeleopVecEnv(VectorEnv):
             "q": self._q.copy(),
             "qd": self._qd.copy(),
             "tau": np.asarray(tau, dtype=float).copy(),
+            "q_command": self._last_cmd[:, :N_JOINTS].copy(),
             "held": held.any(axis=1),
             "held_arms": held.copy(),
             "alpha": alpha,

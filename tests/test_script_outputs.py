@@ -68,3 +68,21 @@ def test_ppo_scripts(blocker: Path, bc: Path) -> None:
         f"ppo-ablations: OUT: {blocker}/x cannot be made (a file in its path, or no "
         "permission); choose another OUT"
     )
+
+
+def test_bc_pipeline_checks_its_settings_and_output(blocker: Path, tmp_path: Path) -> None:
+    """bc-pipeline refuses a bad budget, expert, force list or OUT before any stage runs."""
+    out = str(tmp_path / "out")
+    assert one_line(run("bc-pipeline", "huge", OUT=out)) == (
+        "bc-pipeline: budget must be 'small', 'full' or 'student', got 'huge'"
+    )
+    assert one_line(run("bc-pipeline", "student", OUT=out, EXPERT="mpc")) == (
+        "bc-pipeline: EXPERT must be ik, ik_gravity, ik_dob or policy:PATH, got 'mpc'"
+    )
+    assert one_line(run("bc-pipeline", "student", OUT=out, DAGGER_FORCES="10 lots")) == (
+        "bc-pipeline: DEMO_FORCES and DAGGER_FORCES list forces ≥ 0 in N, got 'lots'"
+    )
+    assert one_line(run("bc-pipeline", "student", OUT=str(blocker))) == (
+        f"bc-pipeline: OUT: {blocker} is a file, not a folder; choose another OUT"
+    )
+    assert blocker.read_text() == "keep me"

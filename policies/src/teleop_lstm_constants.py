@@ -44,6 +44,7 @@ OBS_TASK = "observation.task"
 OBS_HAND = "observation.hand"
 OBS_EFFORT = "observation.effort"
 OBS_DISTURBANCE = "observation.disturbance"
+OBS_IK = "observation.ik"
 ACTION = "action"
 
 VR_DIM = 2 * (3 + 4)  # per hand: target position (3, m) + quaternion wxyz (4)
@@ -52,6 +53,7 @@ TASK_DIM = len(TASKS) + 2 + 1  # task one-hot, gripper commands in [0, 1] (2), e
 HAND_DIM = 2 * (3 + 4)  # per hand: measured palm position (3, m) + quaternion wxyz (4)
 EFFORT_DIM = N_JOINTS  # mean motor torque of the previous control tick (N·m)
 DISTURBANCE_DIM = N_JOINTS  # the disturbance observer's external-torque estimate (N·m)
+IK_DIM = N_JOINTS  # the IK solution of the VR targets (rad)
 ACTION_DIM = 2 * N_JOINTS  # joint position targets (rad), then feed-forward torques (N·m)
 
 POLICY_INPUTS: tuple[str, ...] = (
@@ -61,6 +63,7 @@ POLICY_INPUTS: tuple[str, ...] = (
     OBS_HAND,
     OBS_EFFORT,
     OBS_DISTURBANCE,
+    OBS_IK,
 )
 """The features a policy may read, in this order; everything else in a dataset is not an input.
 ``observation.hand`` is the palm pose that forward kinematics gives for the measured joint
@@ -71,7 +74,9 @@ the robot could not know); a policy may leave it out (``teleop_lstm``'s ``hand_i
 effort; ``teleop_lstm`` reads it with ``effort_input``. ``observation.disturbance`` is the
 generalised-momentum observer's estimate of the external joint torque from those two (the
 nominal arm model, no privileged state; zeros on an episode's first tick), read with
-``disturbance_input``."""
+``disturbance_input``. ``observation.ik`` is the IK (mink) solution of this tick's VR targets,
+integrated from the joint command executed the tick before (what ``ik``'s joint target is),
+read with ``ik_input`` and by ``action_mode="ik_residual"``."""
 
 POLICY_FEATURE_DIMS: dict[str, int] = {
     OBS_VR: VR_DIM,
@@ -80,6 +85,7 @@ POLICY_FEATURE_DIMS: dict[str, int] = {
     OBS_HAND: HAND_DIM,
     OBS_EFFORT: EFFORT_DIM,
     OBS_DISTURBANCE: DISTURBANCE_DIM,
+    OBS_IK: IK_DIM,
     ACTION: ACTION_DIM,
 }
 """Length of each policy input and of the action (every one a flat float32 vector)."""

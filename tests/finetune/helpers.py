@@ -61,6 +61,7 @@ def tiny_stats(seed: int = 0) -> dict[str, dict[str, np.ndarray]]:
         "observation.state": {"mean": state_mean.astype(f), "std": state_std.astype(f)},
         "observation.effort": torque,
         "observation.disturbance": {"mean": torque["mean"] * 0.1, "std": np.full(14, 0.8, f)},
+        "observation.ik": {"mean": state_mean[:14].astype(f), "std": state_std[:14].astype(f)},
         "action": {"mean": act_mean.astype(f), "std": act_std.astype(f)},
     }
 

@@ -163,11 +163,11 @@ def test_the_torque_inputs_are_normalised_as_the_processors_do(torque_policy, ti
     }
     out = pre(batch)
     for k, v in x.items():
-        got = norm.torque_input(f"observation.{k}", torch.from_numpy(v))
+        got = norm.extra_input(f"observation.{k}", torch.from_numpy(v))
         torch.testing.assert_close(got, out[f"observation.{k}"], atol=1e-5, rtol=1e-6)
     plain = Normaliser.from_processors(*load_pretrained(tiny_policy)[1:])
     with pytest.raises(ValueError, match="has no statistics for it"):
-        plain.torque_input("observation.effort", torch.zeros(1, 14))
+        plain.extra_input("observation.effort", torch.zeros(1, 14))
 
 
 def test_the_worker_runs_one_observer_per_slot(torque_policy) -> None:
@@ -178,7 +178,10 @@ def test_the_worker_runs_one_observer_per_slot(torque_policy) -> None:
     from finetune.rollout import RolloutWorker
     from teleop_data.dob import DisturbanceFeature
 
-    w = RolloutWorker(standin_spec(torque_policy, num_envs=3), env=FakeVecEnv(3))
+    w = RolloutWorker(
+        standin_spec(torque_policy, num_envs=3, steps_per_env=8, sequence_length=4),
+        env=FakeVecEnv(3),
+    )
     ref = [DisturbanceFeature() for _ in range(3)]
     rng = np.random.default_rng(0)
     for t in range(6):
@@ -196,3 +199,40 @@ def test_the_worker_runs_one_observer_per_slot(torque_policy) -> None:
                 obs["observation.disturbance"][k], want.astype(np.float32)
             )
     assert np.abs(obs["observation.disturbance"]).max() > 0.0
+
+
+def test_the_worker_runs_one_ik_per_slot(tmp_path) -> None:
+    """observation.ik in the rollout: each slot's ArmIK restarted from the measured joints at
+    an episode start, else told the command the env executed, then solving for the slot's
+    targets with its active arms, as PolicyController does."""
+    from helpers import FakeVecEnv, make_tiny_policy_folder, standin_spec
+
+    from finetune.rollout import RolloutWorker
+    from teleop_data.contract import unpack_vr
+    from teleop_data.ik import ArmIK
+
+    folder = make_tiny_policy_folder(
+        tmp_path / "pretrained_model", ik_input=True, action_mode="ik_residual"
+    )
+    w = RolloutWorker(
+        standin_spec(folder, num_envs=2, steps_per_env=8, sequence_length=4), env=FakeVecEnv(2)
+    )
+    ref = [ArmIK() for _ in range(2)]
+    env = FakeVecEnv(2)
+    obs, info = env.reset(seed=1)
+    home = np.asarray(ArmIK().q)
+    info["q"] = np.tile(home, (2, 1))
+    info["q_command"] = info["q"] + 0.01
+    for t in range(4):
+        starts = np.array([t == 0, t in (0, 2)])
+        w._add_ik(obs, info, starts)
+        for k in range(2):
+            if starts[k]:
+                ref[k].reset(info["q"][k])
+            else:
+                ref[k].follow(info["q_command"][k])
+            pos, quat = unpack_vr(np.asarray(obs["observation.vr"][k], dtype=float))
+            want = ref[k].solve(pos, quat, active=info["active"][k])
+            np.testing.assert_array_equal(obs["observation.ik"][k], want.astype(np.float32))
+        info["q_command"] = np.asarray(obs["observation.ik"], dtype=float)
+    assert np.abs(obs["observation.ik"] - home).max() > 1e-3  # the targets moved the solution

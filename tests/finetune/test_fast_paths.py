@@ -85,10 +85,10 @@ def test_bc_shares_the_actors_context(tiny_policy) -> None:
     w = RolloutWorker(spec(tiny_policy), env=FakeVecEnv(3))
     assert not w._bc_own_context  # one folder: one config
     obs, _ = w.env.reset(seed=0)
-    vr, _, task, hand, effort, dist = w._inputs(obs)
+    vr, _, task, hand, *extra = w._inputs(obs)
     torch.testing.assert_close(
-        w.bc.context(task, vr, hand, effort, dist),
-        w.actor.context(task, vr, hand, effort, dist),
+        w.bc.context(task, vr, hand, *extra),
+        w.actor.context(task, vr, hand, *extra),
         rtol=0.0,
         atol=0.0,
     )

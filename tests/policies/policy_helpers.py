@@ -64,6 +64,7 @@ def random_frames(n: int, batch: int = 2, seed: int = 0) -> list[dict[str, torch
                 "observation.task": torch.rand(batch, 6, generator=g),
                 "observation.effort": torch.randn(batch, 14, generator=g),
                 "observation.disturbance": torch.randn(batch, 14, generator=g),
+                "observation.ik": torch.randn(batch, 14, generator=g),
             }
         )
     return frames

@@ -22,6 +22,7 @@ from teleop_data.contract import (
     OBS_EFFORT,
     OBS_ENV,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -97,6 +98,7 @@ def synthetic_episode(rng: np.random.Generator, n: int, task: str) -> dict[str, 
         # The "applied torque" of the tick before: the commanded torque one frame late.
         OBS_EFFORT: np.concatenate([np.zeros((1, 14)), tau[:-1]]),
         OBS_DISTURBANCE: 0.5 * np.concatenate([np.zeros((1, 14)), tau[:-1]]) - 0.2 * tau,
+        OBS_IK: q_des,  # the "IK solution": the targets the joints are driven towards
         OBS_ENV: env,
         ACTION: np.concatenate([a_q, tau], 1),
         PRIV_WRENCH: rng.normal(0.0, 1.0, (n, 12)),

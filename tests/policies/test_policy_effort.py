@@ -92,3 +92,29 @@ def test_effort_input_is_validated_and_needs_the_feature() -> None:
     config.input_features = {k: v for k, v in config.input_features.items() if k != DIST}
     with pytest.raises(ValueError, match=r"--policy.disturbance_input=false"):
         config.validate_features()
+
+
+def test_ik_residual_adds_the_output_to_the_ik_solution() -> None:
+    """action_mode="ik_residual": with a zero head the joint targets are observation.ik itself
+    (unit scales without statistics), an offset r moves them by relative_action_scale · r, and
+    the measured joints do not enter; the IK solution is the context's tail."""
+    policy = TeleopLSTMPolicy(
+        make_config(ik_input=True, action_mode="ik_residual", relative_action_scale=0.01)
+    ).eval()
+    assert policy.context_dim == 18 + 14
+    last = policy.head[-1]
+    torch.nn.init.zeros_(last.weight)
+    torch.nn.init.zeros_(last.bias)
+    f = random_frames(1, batch=2, seed=7)[0]
+    policy.reset()
+    a = policy.select_action(f)
+    torch.testing.assert_close(a[:, :14], f["observation.ik"], atol=1e-6, rtol=0)
+    torch.testing.assert_close(a[:, 14:], torch.zeros(2, 14), atol=0, rtol=0)
+    with torch.no_grad():
+        last.bias[:14] = 1.0
+    policy.reset()
+    moved = {**f, "observation.state": f["observation.state"] + 1.0}
+    b = policy.select_action(moved)
+    torch.testing.assert_close(b[:, :14], f["observation.ik"] + 0.01, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="set ik_input=true too"):
+        make_config(action_mode="ik_residual")

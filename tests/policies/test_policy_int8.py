@@ -40,6 +40,7 @@ def rollout(policy: TeleopLSTMPolicy, frames: list[dict], dtype: str) -> torch.T
         {"tiny": True, "action_mode": "relative", "relative_action_scale": 1.0},
         {"tiny": True, "prev_action_input": False},
         {"tiny": False, "effort_input": True, "disturbance_input": True},
+        {"tiny": True, "ik_input": True, "action_mode": "ik_residual", "disturbance_input": True},
     ],
     ids=[
         "default",
@@ -49,6 +50,7 @@ def rollout(policy: TeleopLSTMPolicy, frames: list[dict], dtype: str) -> torch.T
         "relative",
         "no-prev-action",
         "default-effort",
+        "ik-residual",
     ],
 )
 def test_int8_actions_match_fp32_within_tolerance(kw: dict) -> None:

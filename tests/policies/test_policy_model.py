@@ -50,8 +50,16 @@ def test_select_action_equals_sequence_forward(tiny: bool) -> None:
         {"action_mode": "relative", "prev_action_input": False},
         {"effort_input": True},
         {"effort_input": True, "disturbance_input": True, "action_mode": "absolute"},
+        {"ik_input": True, "action_mode": "ik_residual", "disturbance_input": True},
     ],
-    ids=["relative", "no_prev_action", "relative_no_prev", "effort", "effort_absolute"],
+    ids=[
+        "relative",
+        "no_prev_action",
+        "relative_no_prev",
+        "effort",
+        "effort_absolute",
+        "ik_residual",
+    ],
 )
 def test_options_keep_step_equal_to_sequence(kw: dict) -> None:
     torch.manual_seed(4)

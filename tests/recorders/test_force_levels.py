@@ -114,3 +114,14 @@ def test_observation_disturbance_is_ik_dobs_estimate(levels) -> None:
     free = np.abs(want) < TORQUE_LIMITS - 1e-3
     label = rec.ticks.expert_tau_ff  # ik_dob's raw command (the executed one starts held)
     np.testing.assert_allclose(label[free], want[free], rtol=0, atol=1e-4)
+
+
+def test_observation_ik_is_the_ik_solution_ik_dob_commanded(levels) -> None:
+    """The converter's IK replay over the recorded ticks gives ik_dob's own joint targets (its
+    IK, told the same executed commands): the label an IK-residual student adds nothing to."""
+    from teleop_data.contract import OBS_IK
+
+    for f in _files(levels):
+        rec = read_episode(f, controller=False, logs=False)
+        frames = build_pieces(rec, ResampleConfig(), action_source="expert").pieces[0].frames
+        np.testing.assert_array_equal(frames[OBS_IK], rec.ticks.expert_q_command.astype(np.float32))

@@ -25,9 +25,11 @@ from teleop_lstm_constants import (
     DISTURBANCE_DIM,
     EFFORT_DIM,
     HAND_DIM,
+    IK_DIM,
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -40,7 +42,7 @@ from teleop_lstm_constants import (
 ACTIVATIONS: tuple[str, ...] = ("elu", "relu", "silu", "tanh", "gelu")
 INFERENCE_DTYPES: tuple[str, ...] = ("float32", "int8")
 CORES: tuple[str, ...] = ("lstm", "mlp")
-ACTION_MODES: tuple[str, ...] = ("absolute", "relative")
+ACTION_MODES: tuple[str, ...] = ("absolute", "relative", "ik_residual")
 NORMALISED_MODES: tuple[NormalizationMode, ...] = (
     NormalizationMode.MEAN_STD,
     NormalizationMode.MIN_MAX,
@@ -56,6 +58,7 @@ def contract_policy_features() -> tuple[dict[str, PolicyFeature], dict[str, Poli
         OBS_HAND: PolicyFeature(type=FeatureType.STATE, shape=(HAND_DIM,)),
         OBS_EFFORT: PolicyFeature(type=FeatureType.STATE, shape=(EFFORT_DIM,)),
         OBS_DISTURBANCE: PolicyFeature(type=FeatureType.STATE, shape=(DISTURBANCE_DIM,)),
+        OBS_IK: PolicyFeature(type=FeatureType.STATE, shape=(IK_DIM,)),
     }
     outputs = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     return inputs, outputs
@@ -168,6 +171,11 @@ class TeleopLSTMConfig(PreTrainedConfig):
     # torque, N·m, from the measured joints and the effort with the nominal arm model) into the
     # context encoder, normalised like observation.effort. False: not an input.
     disturbance_input: bool = False
+    # Read observation.ik (the IK solution of the VR targets, rad, as ik computes it) into the
+    # context, normalised with its dataset statistics. action_mode="ik_residual" needs it: the
+    # joint half of the output is then an offset from the IK solution, q* = q_ik + (c_action −
+    # c_ik) + relative_action_scale · r (the relative mode with q_ik in place of q).
+    ik_input: bool = False
     # m and rad per unit of the tracking-error inputs (hand_input).
     hand_error_scale_m: float = 0.02
     hand_error_scale_rad: float = 0.1
@@ -232,12 +240,18 @@ class TeleopLSTMConfig(PreTrainedConfig):
                 f"TeleopLSTMConfig.action_mode must be one of {', '.join(ACTION_MODES)}, "
                 f"got {self.action_mode!r}"
             )
+        if self.action_mode == "ik_residual" and not self.ik_input:
+            raise ValueError(
+                "TeleopLSTMConfig.action_mode='ik_residual' adds the output to observation.ik: "
+                "set ik_input=true too (--policy.ik_input=true)"
+            )
         for name in (
             "prev_action_input",
             "fast_windows",
             "hand_input",
             "effort_input",
             "disturbance_input",
+            "ik_input",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
@@ -331,6 +345,8 @@ class TeleopLSTMConfig(PreTrainedConfig):
             skip.add(OBS_EFFORT)
         if not self.disturbance_input:
             skip.add(OBS_DISTURBANCE)
+        if not self.ik_input:
+            skip.add(OBS_IK)
         return tuple(k for k in POLICY_INPUTS if k not in skip)
 
     def validate_features(self) -> None:
@@ -340,7 +356,11 @@ class TeleopLSTMConfig(PreTrainedConfig):
         have = dict(self.input_features or {})
         wanted = self.policy_inputs
         missing = [k for k in wanted if k not in have]
-        for key, flag in ((OBS_EFFORT, "effort_input"), (OBS_DISTURBANCE, "disturbance_input")):
+        for key, flag in (
+            (OBS_EFFORT, "effort_input"),
+            (OBS_DISTURBANCE, "disturbance_input"),
+            (OBS_IK, "ik_input"),
+        ):
             if missing == [key]:
                 raise ValueError(
                     f"teleop_lstm with {flag}=true reads {key}, absent here (have: "

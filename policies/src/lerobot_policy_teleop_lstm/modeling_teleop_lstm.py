@@ -53,9 +53,11 @@ from teleop_lstm_constants import (
     ACTION_DIM,
     DISTURBANCE_DIM,
     EFFORT_DIM,
+    IK_DIM,
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     OBS_TASK,
     OBS_VR,
@@ -268,9 +270,10 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         h_lin, h_rel = hand_error_matrices(config.hand_error_scale_m, config.hand_error_scale_rad)
         self.register_buffer("_hand_lin", h_lin, persistent=False)
         self.register_buffer("_hand_rel", h_rel, persistent=False)
-        if config.action_mode == "relative":
-            # Normalisation scales of the 14 joint positions and targets (saved: a checkpoint
-            # reloads without the dataset), see :meth:`_to_absolute`.
+        if config.action_mode != "absolute":
+            # Normalisation scales of the 14 joints the offset starts from (measured, or the IK
+            # solution) and of the targets (saved: a checkpoint reloads without the dataset),
+            # see :meth:`_to_absolute`.
             q_scale, a_scale = _relative_scales(config, kwargs.get("dataset_stats"))
             self.register_buffer("rel_q_scale", q_scale)
             self.register_buffer("rel_a_scale", a_scale)
@@ -287,6 +290,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             + HAND_ERROR_FEATURES * c.hand_input
             + EFFORT_DIM * c.effort_input
             + DISTURBANCE_DIM * c.disturbance_input
+            + IK_DIM * c.ik_input
         )
 
     def context_input(
@@ -296,18 +300,25 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         hand: Tensor | None,
         effort: Tensor | None = None,
         disturbance: Tensor | None = None,
+        ik: Tensor | None = None,
     ) -> Tensor:
         """The context encoder's input (…, :attr:`context_dim`) from ``observation.task``
         (…, 6), ``observation.vr`` and ``observation.hand`` (…, 14; ignored and may be None
         without ``hand_input``), the normalised ``observation.effort`` and
         ``observation.disturbance`` (…, 14 each; ignored and may be None without
         ``effort_input`` / ``disturbance_input``)."""
-        return self.context_tail(self._hand_context(task, vr, hand), effort, disturbance)
+        return self.context_tail(self._hand_context(task, vr, hand), effort, disturbance, ik)
 
     def context_tail(
-        self, ctx: Tensor, effort: Tensor | None, disturbance: Tensor | None
+        self,
+        ctx: Tensor,
+        effort: Tensor | None,
+        disturbance: Tensor | None,
+        ik: Tensor | None = None,
     ) -> Tensor:
-        """``ctx`` (task and hand error) with the torque inputs the config reads appended."""
+        """``ctx`` (task and hand error) with the inputs the config reads appended: the
+        normalised effort, disturbance and IK solution, in that order (the IK solution last:
+        ``action_mode="ik_residual"`` reads it back from there, :meth:`_to_absolute`)."""
         parts = [ctx]
         wanted = (
             (
@@ -322,6 +333,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
                 disturbance,
                 "the disturbance observer's external-torque estimate",
             ),
+            (self.config.ik_input, OBS_IK, ik, "the IK solution of the VR targets"),
         )
         for on, key, x, what in wanted:
             if not on:
@@ -354,6 +366,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             batch.get(OBS_HAND),
             batch.get(OBS_EFFORT),
             batch.get(OBS_DISTURBANCE),
+            batch.get(OBS_IK),
         )
 
     # ---------------------------------------------------------------- LeRobot API
@@ -405,7 +418,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         mean, valid = self.sequence_outputs(batch)
         target = batch[ACTION][:, 1:]
         err = (mean - target).square()  # (B, T, 28)
-        if self.config.action_mode == "relative":
+        if self.config.action_mode != "absolute":
             # The joint error in units of the relative output r (see _to_absolute): a_n errs by
             # s_rel/s_a per unit of r, so weighting by (s_a/s_rel)² makes the loss the L2 of r.
             w_q = (self.rel_a_scale / self.config.relative_action_scale).square()
@@ -496,7 +509,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         hist = ext.unfold(1, h, 1).flip(-1).transpose(-1, -2).reshape(b, t, h * FRAME_DIM)
         vr_prev = torch.cat([vr_prev0, vr[:, :-1]], dim=1)
         out, (hn, cn) = self._core_sequence(self._encode(vr, vr_prev, hist, task), hc)
-        mean = self._to_absolute(run_mlp(self.head, out), state)
+        mean = self._to_absolute(run_mlp(self.head, out), state, task)
         new = Carry(
             ext[:, ext.shape[1] - (h - 1) :], vr[:, -1], hn, cn, self._next_prev(mean[:, -1])
         )
@@ -531,15 +544,19 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             return x, h_out[0][None], c_out[0][None]
         return x, torch.stack(h_out), torch.stack(c_out)
 
-    def _to_absolute(self, out: Tensor, state: Tensor) -> Tensor:
+    def _to_absolute(self, out: Tensor, state: Tensor, context: Tensor) -> Tensor:
         """The head's output (…, 28) → the normalised absolute action. ``absolute`` mode: as
         it is. ``relative`` mode: the joint half r is an offset from the measured joints, q* = q +
         (c_a − c_q) + s_rel·r, which in normalised units (x = c + s·x_n) is
-        a_n = (s_q·q_n + s_rel·r) / s_a; the torques are unchanged."""
+        a_n = (s_q·q_n + s_rel·r) / s_a; ``ik_residual``: the same from the IK solution, the
+        context's last 14 entries (normalised ``observation.ik``); the torques are unchanged."""
         if self.config.action_mode == "absolute":
             return out
-        q_n = state[..., :N_JOINTS]
-        joints = self.rel_q_scale * q_n + self.config.relative_action_scale * out[..., :N_JOINTS]
+        if self.config.action_mode == "ik_residual":
+            base = context[..., -IK_DIM:]
+        else:
+            base = state[..., :N_JOINTS]
+        joints = self.rel_q_scale * base + self.config.relative_action_scale * out[..., :N_JOINTS]
         return torch.cat([joints / self.rel_a_scale, out[..., N_JOINTS:]], dim=-1)
 
     def _next_prev(self, mean: Tensor) -> Tensor:
@@ -601,7 +618,7 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
             vr_prev, hs, cs = carry.vr_prev, carry.h, carry.c
         hist = ext.flip(1).reshape(b, h * FRAME_DIM)
         x, hn, cn = self._core_step(self._encode(vr, vr_prev, hist, task), hs, cs)
-        mean = self._to_absolute(run_mlp(self.head, x), state)
+        mean = self._to_absolute(run_mlp(self.head, x), state, task)
         new = Carry(ext[:, 1:], vr, hn, cn, self._next_prev(mean))
         return mean, new
 
@@ -639,14 +656,16 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         ctx = hand_context(
             lib, batch[OBS_TASK], batch[OBS_VR], hand, c.hand_error_scale_m, c.hand_error_scale_rad
         )
-        return self.context_tail(ctx, batch.get(OBS_EFFORT), batch.get(OBS_DISTURBANCE))
+        return self.context_tail(
+            ctx, batch.get(OBS_EFFORT), batch.get(OBS_DISTURBANCE), batch.get(OBS_IK)
+        )
 
     def _step_int8(
         self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
     ) -> tuple[Tensor, Carry]:
         """:meth:`_step` on the int8 copy (see :meth:`_int8_copy`)."""
         out, (hist, hn, cn, _) = self._int8_copy()(vr, state, task, carry)
-        mean = self._to_absolute(out, state)
+        mean = self._to_absolute(out, state, task)
         return mean, Carry(hist, vr, hn, cn, self._next_prev(mean))
 
     # ---------------------------------------------------------------- Gaussian head (PPO)
@@ -683,9 +702,10 @@ def _lstm_cell(x: Tensor, h: Tensor, c: Tensor, lstm: nn.LSTM, layer: int) -> tu
 
 
 def _relative_scales(config: TeleopLSTMConfig, dataset_stats: dict | None) -> tuple[Tensor, Tensor]:
-    """(14,) normalisation scales of the joint positions (``observation.state``) and the joint
-    targets (``action``), conditioned as the processors condition them; ones without statistics
-    (a checkpoint being loaded: the saved buffers replace them)."""
+    """(14,) normalisation scales of the joints the offset starts from (``observation.state``'s
+    positions, or ``observation.ik`` with ``action_mode="ik_residual"``) and of the joint targets
+    (``action``), conditioned as the processors condition them; ones without statistics (a
+    checkpoint being loaded: the saved buffers replace them)."""
     if dataset_stats is None:
         return torch.ones(N_JOINTS), torch.ones(N_JOINTS)
     from lerobot.configs import NormalizationMode
@@ -694,7 +714,8 @@ def _relative_scales(config: TeleopLSTMConfig, dataset_stats: dict | None) -> tu
 
     stats = condition_stats(dataset_stats, config)
     scales = []
-    for key, kind in ((OBS_STATE, "STATE"), (ACTION, "ACTION")):
+    base = OBS_IK if config.action_mode == "ik_residual" else OBS_STATE
+    for key, kind in ((base, "STATE"), (ACTION, "ACTION")):
         mode = NormalizationMode(config.normalization_mapping[kind])
         scales.append(torch.as_tensor(affine_center_scale(stats[key], mode)[1][:N_JOINTS]).float())
     return scales[0], scales[1]

@@ -37,14 +37,23 @@ from lerobot.processor import (
     UnnormalizerProcessorStep,
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
-from teleop_lstm_constants import ACTION, N_JOINTS, OBS_DISTURBANCE, OBS_EFFORT, OBS_STATE
+from teleop_lstm_constants import (
+    ACTION,
+    N_JOINTS,
+    OBS_DISTURBANCE,
+    OBS_EFFORT,
+    OBS_IK,
+    OBS_STATE,
+)
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
 from .windows import TeleopWindowStep
 
-NORMALISED_KEYS: tuple[str, ...] = (OBS_STATE, OBS_EFFORT, OBS_DISTURBANCE, ACTION)
+NORMALISED_KEYS: tuple[str, ...] = (OBS_STATE, OBS_EFFORT, OBS_DISTURBANCE, OBS_IK, ACTION)
 TORQUE_INPUTS: frozenset[str] = frozenset({OBS_EFFORT, OBS_DISTURBANCE})
 """Observations in N·m, normalised with their scales floored at ``min_std_tau``."""
+OPTIONAL_NORMALISED: frozenset[str] = TORQUE_INPUTS | {OBS_IK}
+"""Normalised observations beside ``observation.state``, when the policy reads them."""
 
 
 def scale_floor(key: str, dim: int, config: TeleopLSTMConfig) -> np.ndarray:
@@ -124,7 +133,7 @@ def make_teleop_lstm_pre_post_processors(
                 norm_map=config.normalization_mapping,
                 stats=stats,
                 normalize_observation_keys={OBS_STATE}
-                | (TORQUE_INPUTS & set(config.input_features)),
+                | (OPTIONAL_NORMALISED & set(config.input_features)),
             ),
         ],
         output_steps=[

@@ -35,6 +35,7 @@ from teleop_lstm_constants import (
     OBS_DISTURBANCE,
     OBS_EFFORT,
     OBS_HAND,
+    OBS_IK,
     OBS_STATE,
     POLICY_INPUTS,
 )
@@ -43,7 +44,7 @@ WINDOW_OBS_KEYS: tuple[str, ...] = POLICY_INPUTS
 """The observation keys the policy may read, windowed by :class:`TeleopWindowStep` (those of
 them the dataset has: ``observation.hand`` and ``observation.effort`` are absent from datasets
 converted before them)."""
-OPTIONAL_OBS_KEYS: frozenset[str] = frozenset({OBS_HAND, OBS_EFFORT, OBS_DISTURBANCE})
+OPTIONAL_OBS_KEYS: frozenset[str] = frozenset({OBS_HAND, OBS_EFFORT, OBS_DISTURBANCE, OBS_IK})
 
 
 class WindowStore:
