@@ -162,8 +162,8 @@ class Normaliser:
 
     def extra_input(self, key: str, x: Tensor) -> Tensor:
         """Physical ``observation.effort``, ``observation.disturbance`` (…, 14, N·m) or
-        ``observation.ik`` (rad) → normalised, as the preprocessor does. ValueError when the folder has no statistics
-        for ``key``."""
+        ``observation.ik`` (rad) → normalised, as the preprocessor does. ValueError when the
+        folder has no statistics for ``key``."""
         if not self.extra_inputs or key not in self.extra_inputs:
             raise ValueError(
                 f"the policy reads {key} but its preprocessor has no statistics for it: the "

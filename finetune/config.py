@@ -144,9 +144,9 @@ class ActorConfig:
     run starts, and the run's saved config holds the value picked
     (:data:`DEFAULT_STD_Q_RAD`): 0.02 rad for ``absolute`` targets, 0.005 rad for ``relative``
     and ``ik_residual`` ones (an IK-residual target's IK follows the executed, noisy command,
-    as a relative target follows the measured joints). The relative policy does not undo per-tick target noise, which accumulates: with
-    0.02 rad its tracking error grew to 9–20 cm within 400 ticks at 0 N, with 0.005 rad to
-    ~6 cm (docs/design.md § Fine-tuning)."""
+    as a relative target follows the measured joints). The relative policy does not undo
+    per-tick target noise, which accumulates: with 0.02 rad its tracking error grew to 9–20 cm
+    within 400 ticks at 0 N, with 0.005 rad to ~6 cm (docs/design.md § Fine-tuning)."""
     std_tau_nm: float = 0.5
     """Initial exploration std of the feed-forward torques, N·m."""
     lr: float = 2e-5

@@ -59,7 +59,13 @@ def test_constant_dimensions_are_floored(synthetic_meta) -> None:
     stats["action"]["std"] = np.r_[stats["action"]["std"][:14], np.zeros(14)]
     cfg = make_config(min_std=0.01)
     conditioned = condition_stats(stats, cfg)
-    assert set(conditioned) == {"observation.state", "action"}
+    assert set(conditioned) == {
+        "observation.state",
+        "observation.effort",
+        "observation.disturbance",
+        "observation.ik",
+        "action",
+    }  # the normalised features the dataset has; vr, task, hand pass through
     assert (conditioned["action"]["std"][14:] == np.float32(cfg.min_std_tau)).all()
     pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
     batch = _batch(synthetic_meta)
