@@ -18,6 +18,7 @@ counts it (:attr:`ShmRing.dropped`); blocking pushes (episode control items) wai
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 import time
@@ -91,9 +92,12 @@ class ShmRing:
         try:
             self._shm = shared_memory.SharedMemory(name=name, create=True, size=size)
         except OSError as e:
+            if e.errno in (errno.EMFILE, errno.ENFILE):
+                raise  # no file descriptor left: the caller names the open-file limit
             raise OSError(
+                e.errno,
                 f"cannot create a {size / 2**20:.0f} MiB shared-memory queue ({e}); "
-                "lower --queue-size or free space in /dev/shm"
+                "lower --queue-size or free space in /dev/shm",
             ) from e
         self.name = name
         self._owner = True
