@@ -92,6 +92,7 @@ class ShmRing:
         try:
             self._shm = shared_memory.SharedMemory(name=name, create=True, size=size)
         except OSError as e:
+            _unlink_segment(name)  # created before a later step (the resource tracker) failed
             if e.errno in (errno.EMFILE, errno.ENFILE):
                 raise  # no file descriptor left: the caller names the open-file limit
             raise OSError(
@@ -325,3 +326,15 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def _unlink_segment(name: str) -> None:
+    """Remove the POSIX shared-memory segment ``name`` if it exists: SharedMemory creates it
+    before registering it with the resource tracker, a step that needs file descriptors of its
+    own and may fail without removing it."""
+    try:
+        import _posixshmem
+
+        _posixshmem.shm_unlink("/" + name)
+    except (ImportError, OSError):
+        pass

@@ -12,7 +12,7 @@ import pytest
 from rec_helpers import cli, cli_env
 
 
-@pytest.mark.parametrize("limit", [8, 12])
+@pytest.mark.parametrize("limit", [8, 10, 12])
 def test_no_file_descriptor_left_is_one_line(tmp_path: Path, limit: int) -> None:
     def cap() -> None:
         resource.setrlimit(resource.RLIMIT_NOFILE, (limit, limit))
@@ -47,4 +47,26 @@ def test_a_ring_that_gets_no_semaphore_removes_its_segment() -> None:
 
     with pytest.raises(OSError, match="Too many open files"):
         ShmRing(4, 4096, NoSemaphores())
+    assert not list(Path("/dev/shm").glob(f"g1rec_{os.getpid()}_*"))
+
+
+def test_a_ring_whose_segment_cannot_be_registered_removes_it(monkeypatch) -> None:
+    """SharedMemory creates the segment, then registers it with the resource tracker (a process
+    and a pipe: file descriptors of its own); when that fails for want of descriptors (seen on
+    a fresh clone's CI under ulimit -n 8) the segment is removed and the errno kept, so that
+    record-session names the open-file limit."""
+    import errno
+    import multiprocessing
+    import os
+    from multiprocessing import resource_tracker
+
+    from recorders.ring import ShmRing
+
+    def no_fd(name: str, rtype: str) -> None:
+        raise OSError(errno.EMFILE, "Too many open files")
+
+    monkeypatch.setattr(resource_tracker, "register", no_fd)
+    with pytest.raises(OSError) as info:
+        ShmRing(4, 4096, multiprocessing.get_context("spawn"))
+    assert info.value.errno == errno.EMFILE
     assert not list(Path("/dev/shm").glob(f"g1rec_{os.getpid()}_*"))
