@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,10 +38,10 @@ def test_a_shipped_model_is_a_small_default_size_folder(folder: Path) -> None:
     config = json.loads((folder / "config.json").read_text())
     assert config["type"] == "teleop_lstm"
     assert (config["lstm_hidden"], config["trunk_dims"]) == (512, [512, 256])  # default size
+    machine_path = re.compile(r"(?<![\w.])/(?:work|root|home|tmp|Users)/")
     for f in folder.iterdir():  # no machine's path in what is committed
         if f.suffix in (".json", ".md"):
-            text = f.read_text()
-            assert "/work/" not in text and "/root/" not in text and "/tmp/" not in text, f.name
+            assert not machine_path.search(f.read_text()), f.name
 
 
 @pytest.mark.parametrize("folder", MODELS, ids=[p.name for p in MODELS])
