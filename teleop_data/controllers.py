@@ -209,6 +209,11 @@ class PolicyController:
     engaged. The policy still runs every tick so its state follows the episode. Rollout uses one
     torch thread (``torch.set_num_threads(num_threads)``, process-wide).
 
+    A policy that reads ``observation.effort`` gets the loop's; one that reads
+    ``observation.disturbance`` or ``observation.ik`` gets them from this controller's own
+    disturbance observer (:class:`~teleop_data.dob.DisturbanceFeature`) and IK (told the
+    executed command in :meth:`sync`), as ``ik_dob`` computes them (docs/design.md § Policy).
+
     ``inference_dtype`` (``"float32"`` or ``"int8"``, as the spec ``policy:PATH@int8`` gives)
     overrides the checkpoint's ``config.inference_dtype`` for policies that have one
     (teleop_lstm). None, as a plain ``policy:PATH`` gives: int8 (the quantised fast path) on CPU,
