@@ -171,6 +171,8 @@ class StandInVecEnv:
             "q": q,
             "qd": qd,
             "tau": np.asarray(inf["tau"], dtype=float),
+            # the executed joint command, as the batched env reports it (the reset pose first)
+            "q_command": np.asarray(inf.get("q_command", q), dtype=float),
             "held": bool(np.any(inf["held"])),
             "held_arms": np.asarray(inf["held"], dtype=bool),
             "alpha": float(self._alpha[k]),
