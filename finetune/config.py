@@ -170,8 +170,9 @@ class ActorConfig:
     """Initial weight of the KL(π ‖ π_BC) pull towards the frozen BC policy. The KL is in units
     of σ², so a weight w holds the mean within ~1/w σ of BC against unit-scale advantages: 0.5
     held it within ~2 σ (0.01 rad), 0.01 within ~0.5 rad."""
-    bc_pull_decay_frac: float = 0.5
-    """The pull decays linearly to 0 by this fraction of the run's steps."""
+    bc_pull_decay_frac: float | None = 0.5
+    """The pull decays linearly to 0 by this fraction of the run's steps; None holds it at
+    ``bc_pull`` for the whole run (an anchor against the updates' random walk)."""
     max_grad_norm: float = 1.0
     """Gradient-norm clip of the actor's update."""
     init: str = "bc"
@@ -212,9 +213,10 @@ class ActorConfig:
         _finite("ActorConfig", "clip", self.clip, 0.0, 1.0, open_lo=True)
         for n in ("entropy_coef", "bc_pull", "max_grad_norm"):
             _finite("ActorConfig", n, getattr(self, n), 0.0)
-        _finite(
-            "ActorConfig", "bc_pull_decay_frac", self.bc_pull_decay_frac, 0.0, 1.0, open_lo=True
-        )
+        if self.bc_pull_decay_frac is not None:
+            _finite(
+                "ActorConfig", "bc_pull_decay_frac", self.bc_pull_decay_frac, 0.0, 1.0, open_lo=True
+            )
 
 
 @dataclass

@@ -114,6 +114,8 @@ class Learner:
 
     def bc_pull(self, progress: float) -> float:
         a = self.cfg.actor
+        if a.bc_pull_decay_frac is None:
+            return a.bc_pull
         return a.bc_pull * max(0.0, 1.0 - progress / a.bc_pull_decay_frac)
 
     def update(self, traj: Trajectories, progress: float) -> dict[str, Any]:

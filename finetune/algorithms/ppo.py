@@ -13,7 +13,11 @@ valid ticks of the minibatch; the actor's over ticks with an engaged arm):
 The actor and the critic have their own Adam optimisers and learning rates. The actor's rate
 follows an adaptive-KL schedule (÷ 1.5 when the KL of a minibatch is above 2 × target, × 1.5
 below ½ target, within [lr_min, lr_max]) and stops for the iteration once the KL exceeds
-``kl_stop``. While the critic warms up the actor is frozen (critic steps only).
+``kl_stop``. A minibatch's KL is measured before its own step, so the first minibatch of an
+update (KL 0 by construction) does not move the rate: counting it raised the rate × 1.5
+every iteration, and with the KL stop taken after the second step the schedule sat 5–10 ×
+above its start (docs/design.md § Fine-tuning). While the critic warms up the actor is frozen
+(critic steps only).
 
 Diagnostics (CleanRL's): approx-KL ((r − 1) − log r), the exact Gaussian KL, the clip
 fraction, the explained variance of the values before the update.
@@ -163,7 +167,8 @@ class PPO:
                     n_actor += 1
                     for k, v in out.items():
                         sums[k] = sums.get(k, 0.0) + v
-                    self._adapt_lr(out["kl"])
+                    if n_actor > 1:  # the first step's KL is 0: no step has been taken yet
+                        self._adapt_lr(out["kl"])
                     if out["kl"] > self.acfg.kl_stop:
                         st.kl_stopped = True
         st.critic_loss /= max(st.critic_steps, 1)

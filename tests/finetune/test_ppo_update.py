@@ -66,6 +66,23 @@ def test_hard_kl_stop(tiny_policy) -> None:
     assert st.kl_stopped and st.actor_steps < 8 and st.critic_steps == 8
 
 
+def test_adaptive_lr_ignores_the_first_steps_zero_kl(tiny_policy) -> None:
+    """One minibatch step: its KL (measured before the step) is 0 and must not raise the rate;
+    with two steps the second's KL (after one step) is what moves it."""
+    w, tr = rollout(tiny_policy)
+    adv = np.random.default_rng(2).normal(size=tr.reward.shape)
+    b = build_sequences(tr, w.actor.policy, adv, adv, np.zeros_like(adv))
+    acfg = ActorConfig(lr=1e-4, lr_min=1e-6, lr_max=1e-3, kl_target=0.05, kl_stop=1e9)
+    ppo = PPO(w.actor, Critic((8,)), PPOConfig(epochs=1, minibatches=1), acfg, CriticConfig())
+    st = ppo.update(b, True, 0.0, torch.Generator().manual_seed(0))
+    assert st.actor_steps == 1 and st.kl == 0.0
+    assert ppo.actor_lr == pytest.approx(1e-4, rel=1e-12)
+    ppo2 = PPO(w.actor, Critic((8,)), PPOConfig(epochs=2, minibatches=1), acfg, CriticConfig())
+    st2 = ppo2.update(b, True, 0.0, torch.Generator().manual_seed(0))
+    assert st2.actor_steps == 2 and 0.0 < st2.kl * 2 < 0.5 * acfg.kl_target
+    assert ppo2.actor_lr == pytest.approx(1.5e-4, rel=1e-12)  # tiny KL after one step: × 1.5
+
+
 def test_trainable_subset_moves_only_its_weights(tiny_policy) -> None:
     w, tr = rollout(tiny_policy)
     adv = np.random.default_rng(2).choice([-1.0, 1.0], size=tr.reward.shape)
