@@ -191,6 +191,14 @@ class TeleopSim:
         self.t += CONTROL_DT
         return TickResult(tau=acc[ix.dof] / self.substeps, forces=self._forces.copy())
 
+    def release(self) -> None:
+        """Hand the arms back at an episode's end or a stop. A robot backend ramps its command
+        weight to 0 here (:class:`teleop_data.robot_dds.backend.DdsRobot`); the simulator has
+        nothing to release."""
+
+    def close(self) -> None:
+        """Free what the backend holds (a robot backend's DDS link); nothing in the simulator."""
+
     def forward_kinematics(self) -> None:
         """Recompute poses (and com quantities) from ``data.qpos``; call after editing it."""
         mujoco.mj_kinematics(self.model, self.data)

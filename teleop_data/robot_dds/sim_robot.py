@@ -1,0 +1,177 @@
+"""The project's MuJoCo G1 served as a DDS node, as a G1 serves its arms (``sim-robot``).
+
+Every period (500 Hz by default, one physics step each) it takes the newest ``rt/arm_sdk``
+command with a valid CRC, blends it with its own arm controller by the weight ``w`` in
+``motor_cmd[29].q`` and applies the PD of both at the arm joints:
+
+    τ = w (kp (q* − q) + kd (q̇* − q̇) + τ_ff) + (1 − w) (kp₀ (q₀ − q) − kd₀ q̇),
+
+clipped to the torque limits, where ``kp``, ``kd``, ``q*``, ``q̇*``, ``τ_ff`` are the command's
+and ``q₀`` the pose its own controller holds (the home pose, gains :class:`PDGains`'). It then
+publishes ``rt/lowstate`` (tick in ms, arm q / dq / tau_est, CRC). A command with a bad CRC or
+a non-finite field is ignored (counted); the last good one stays in force, as on a G1 nothing
+releases the arms but the weight.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from teleop_data.robot import HOME_Q, TORQUE_LIMITS, PDGains
+from teleop_data.robot_dds.codec import StateTemplate, decode_command
+from teleop_data.robot_dds.idl import LowCmd_, LowState_
+from teleop_data.robot_dds.joints import ARM_SLOTS, WEIGHT_SLOT
+from teleop_data.robot_dds.transport import (
+    ARM_SDK_TOPIC,
+    LOWSTATE_TOPIC,
+    DdsConfig,
+    Inbox,
+    RawWriter,
+    Received,
+    participant,
+)
+from teleop_data.sim import TeleopSim
+
+
+@dataclass(frozen=True)
+class SimRobotConfig:
+    """``task`` scene, ``rate_hz`` state rate (= physics rate), layout ``seed``."""
+
+    task: str = "pick_place"
+    rate_hz: float = 500.0
+    seed: int = 0
+    dds: DdsConfig = field(default_factory=DdsConfig)
+
+    def __post_init__(self) -> None:
+        r = self.rate_hz
+        if isinstance(r, bool) or not isinstance(r, int | float) or not 50 <= r <= 2000:
+            raise ValueError(f"SimRobotConfig.rate_hz must be in [50, 2000] Hz, got {r!r}")
+
+
+@dataclass
+class ArmCommand:
+    """The arm part of one applied command: (14,) q, dq, tau, kp, kd and the weight."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    weight: float
+
+
+class SimRobot:
+    """The DDS node; :meth:`run` serves until ``stop`` is set. Fault hooks for tests:
+    ``publishing`` (clear it: no states go out), ``corrupt_next`` (that many states go out
+    with a wrong CRC), ``delay_s`` (each state is held this long before it goes out)."""
+
+    def __init__(self, config: SimRobotConfig) -> None:
+        self.config = config
+        self.sim = TeleopSim(config.task)
+        self.sim.model.opt.timestep = 1.0 / config.rate_hz
+        self.sim.reset(config.seed)
+        self.own_q = HOME_Q.copy()
+        self.own_kp, self.own_kd = PDGains().arrays()
+        part = participant(config.dds)
+        self._writer = RawWriter(part, LOWSTATE_TOPIC, LowState_)
+        self._inbox = Inbox(part, ARM_SDK_TOPIC, LowCmd_)
+        self._template = StateTemplate.new()
+        self.command: ArmCommand | None = None
+        self._seen: Received | None = None
+        self.applied: collections.deque[ArmCommand] = collections.deque(maxlen=100_000)
+        self.latencies_s: collections.deque[float] = collections.deque(maxlen=100_000)
+        self.rejected = 0
+        self.steps = 0
+        self.publishing = threading.Event()
+        self.publishing.set()
+        self.corrupt_next = 0
+        self.delay_s = 0.0
+        self.stop = threading.Event()
+
+    def _take_command(self) -> None:
+        got = self._inbox.latest()
+        if got is None or got is self._seen:
+            return
+        self._seen = got
+        now_ns = time.time_ns()
+        m, crc_ok = decode_command(got.raw)
+        s = ARM_SLOTS
+        cmd = ArmCommand(m.q[s], m.dq[s], m.tau[s], m.kp[s], m.kd[s], float(m.q[WEIGHT_SLOT]))
+        fields = (cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd, [cmd.weight])
+        if not crc_ok or not all(np.isfinite(f).all() for f in fields):
+            self.rejected += 1
+            return
+        cmd.weight = min(max(cmd.weight, 0.0), 1.0)
+        self.command = cmd
+        self.applied.append(cmd)
+        self.latencies_s.append((now_ns - got.source_ns) * 1e-9)
+
+    def torque(self) -> np.ndarray:
+        """(14,) N·m: the blended PD of the current command and the robot's own controller."""
+        d, ix = self.sim.data, self.sim.index
+        q, dq = d.qpos[ix.qpos], d.qvel[ix.dof]
+        tau = self.own_kp * (self.own_q - q) - self.own_kd * dq
+        c = self.command
+        if c is not None and c.weight > 0.0:
+            sdk = c.kp * (c.q - q) + c.kd * (c.dq - dq) + c.tau
+            tau = c.weight * sdk + (1.0 - c.weight) * tau
+        return np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS)
+
+    def step_once(self) -> None:
+        """One period: command in, PD, one physics step, state out."""
+        self._take_command()
+        m, d, ix = self.sim.model, self.sim.data, self.sim.index
+        tau = self.torque()
+        # The scene's PD actuators pass τ through: their target follows q (force −kd₀ q̇,
+        # cancelled in the feed-forward motor), so the joint sees exactly τ.
+        d.act[ix.act_state] = d.qpos[ix.qpos]
+        d.ctrl[ix.act_pd] = 0.0
+        d.ctrl[ix.act_ff] = tau + self.sim.kd * d.qvel[ix.dof]
+        mujoco.mj_step(m, d)
+        self.steps += 1
+        self._publish(tau)
+
+    def _publish(self, tau: np.ndarray) -> None:
+        if not self.publishing.is_set():
+            return
+        d, ix = self.sim.data, self.sim.index
+        tick_ms = int(round(1e3 * self.steps / self.config.rate_hz))
+        raw = self._template.encode(tick_ms, ARM_SLOTS, d.qpos[ix.qpos], d.qvel[ix.dof], tau)
+        if self.corrupt_next > 0:
+            self.corrupt_next -= 1
+            raw = raw[:-4] + bytes(b ^ 0xFF for b in raw[-4:])
+        if self.delay_s > 0:
+            time.sleep(self.delay_s)
+        self._writer.write(raw)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve at ``rate_hz`` until :attr:`stop` is set (or ``duration_s`` passes); a period
+        that overruns is not made up (the clock restarts)."""
+        period = 1.0 / self.config.rate_hz
+        t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+        deadline = time.monotonic()
+        while not self.stop.is_set() and time.monotonic() < t_end:
+            self.step_once()
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:
+                deadline = time.monotonic()
+
+    def close(self) -> None:
+        self.stop.set()
+        self._inbox.close()
+
+    def start_thread(self) -> threading.Thread:
+        """Serve on a daemon thread (tests); :meth:`close` stops it."""
+        t = threading.Thread(target=self.run, name="sim-robot", daemon=True)
+        t.start()
+        return t
