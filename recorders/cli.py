@@ -32,13 +32,15 @@ examples:
   record-session --task door --force 30 --controller ik_gravity --seed 100 --episodes 20
   record-session --task bimanual_insert --viewer --realtime
   record-session --input webxr --task pick_place --episodes 5   # a Quest 3: docs/webxr.md
+  record-session --robot dds --interface enp3s0 --input webxr    # a G1: docs/robot.md
+  record-session --robot dds --interface lo --domain 7           # against `sim-robot`
 
 Ctrl-C (SIGINT) or SIGTERM ends the current episode cleanly (outcome "interrupted") and stops;
 a second Ctrl-C (more than 1 s after the first) stops at once and the unfinished file is
 recovered at the next start.
 Offline, set MENAGERIE_ROOT to a folder holding unitree_g1/ (CI: ../shared/menagerie).
-Exit status: 0 done, 1 runtime failure (robot model, writer, disk), 2 bad arguments or output
-folder, 130 interrupted by SIGINT, 143 by SIGTERM.
+Exit status: 0 done, 1 runtime failure (robot model, robot link, writer, disk), 2 bad arguments
+or output folder, 130 interrupted by SIGINT, 143 by SIGTERM.
 """
 
 
@@ -160,6 +162,32 @@ def build_record_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave .part files of earlier crashes alone (default: recover them first)",
     )
+    r = p.add_argument_group("robot (see docs/robot.md)")
+    r.add_argument(
+        "--robot",
+        default="sim",
+        choices=("sim", "dds"),
+        help="sim: the MuJoCo G1 (default); dds: a G1 (or sim-robot) over DDS, commanded on "
+        "rt/arm_sdk, measured from rt/lowstate, paced to the wall clock",
+    )
+    r.add_argument(
+        "--interface",
+        metavar="IF",
+        help="with --robot dds: the network interface facing the robot, by name or address "
+        "(lo: loopback only; default: CycloneDDS's choice or CYCLONEDDS_URI)",
+    )
+    r.add_argument(
+        "--domain",
+        type=nonneg_int,
+        default=0,
+        metavar="ID",
+        help="with --robot dds: the DDS domain id (default: 0, the G1's)",
+    )
+    r.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="with --robot dds: publish nothing; log each command that would have been sent",
+    )
     w = p.add_argument_group("webxr (with --input webxr; see docs/webxr.md)")
     w.add_argument(
         "--host",
@@ -220,6 +248,12 @@ def record_main(argv: list[str] | None = None) -> int:
         # WebXRConfig names its fields: say the flags instead.
         text = re.sub(r"WebXRConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(e))
         return _fail(prog, text, 2)
+    from recorders.robots import RobotChoice
+
+    try:
+        robot = RobotChoice(args.robot, args.domain, args.interface, args.dry_run)
+    except ValueError as e:
+        return _fail(prog, str(e).removeprefix("RobotChoice: ").removeprefix("RobotChoice."), 2)
     try:  # MuJoCo's import runs a subprocess: no file descriptor left is one line too
         from recorders.recorder import RecorderConfig, RecorderError
         from recorders.session import RecordSession, SessionConfig, SessionError
@@ -247,17 +281,19 @@ def record_main(argv: list[str] | None = None) -> int:
                 queue_slots=args.queue_size, flush_interval_s=args.flush_interval
             ),
             input_options=input_options,
+            robot=robot,
         )
     except ValueError as e:
         return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
     from teleop_data.robot import RobotModelError
+    from teleop_data.robot_dds.errors import RobotLinkError
 
     session = RecordSession(config)
     try:
         result = session.run()
     except (OutputDirError, SessionError, ValueError, NotImplementedError) as e:
         return _fail(prog, str(e), 2)
-    except (RecorderError, RobotModelError, OSError) as e:
+    except (RecorderError, RobotModelError, RobotLinkError, OSError) as e:
         return _fail(prog, str(e), 1)
     except KeyboardInterrupt as e:
         # e.g. stopped while waiting for the operator (no episode file open yet), or twice

@@ -32,6 +32,7 @@ from recorders.inputs import INPUTS, TERMINAL_KEYS, KeyButtons, TerminalKeys, ma
 from recorders.manifest import EpisodeEntry, Manifest, sha256_file, utc_now
 from recorders.recorder import STATE_SPEC, Recorder, RecorderConfig, RecorderError
 from recorders.recovery import recover_folder
+from recorders.robots import RobotChoice
 from recorders.status import StatusLine, human_bytes
 from recorders.storage import (
     FolderLock,
@@ -89,6 +90,7 @@ class SessionConfig:
     verbose: bool = False
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     input_options: dict = field(default_factory=dict)
+    robot: RobotChoice = field(default_factory=RobotChoice)
 
     @property
     def forces(self) -> tuple[float, ...]:
@@ -152,6 +154,18 @@ class SessionConfig:
                 f"SessionConfig.state_every_s must be > 0 s, got {self.state_every_s!r}"
             )
         object.__setattr__(self, "out", Path(self.out))
+        if not isinstance(self.robot, RobotChoice):
+            raise ValueError(f"SessionConfig.robot must be a RobotChoice, got {self.robot!r}")
+        if self.robot.is_robot and any(f != 0.0 for f in self.forces):
+            raise ValueError(
+                f"SessionConfig.force_n {self.force_n!r}: palm forces are simulated, a robot "
+                "over DDS feels real ones: leave --force at 0 with --robot dds"
+            )
+
+    @property
+    def paced(self) -> bool:
+        """Whether ticks follow the wall clock (--realtime; always for a robot)."""
+        return bool(self.realtime or self.robot.is_robot)
 
 
 class RecordingController:
@@ -393,22 +407,33 @@ class RecordSession:
         result: SessionResult,
     ) -> None:
         from teleop_data.forces import ForceConfig
-        from teleop_data.loop import TeleopLoop
         from teleop_data.robot import PDGains
-        from teleop_data.safety import SafetyConfig
-        from teleop_data.sim import TeleopSim
-        from teleop_data.vr_input import ClutchConfig
 
         cfg = self.config
         force = ForceConfig(magnitude_n=cfg.episode_force(0))
         gains = PDGains()
+        sim = cfg.robot.make(cfg.task, gains, force)  # the MuJoCo sim, or a robot over DDS
+        try:
+            self._run_episodes(out, manifest, binding, controller, expert, recorder, result, sim)
+        finally:
+            sim.close()  # a robot: arms released (weight ramped to 0), its DDS link closed
+
+    def _run_episodes(
+        self, out, manifest, binding, controller, expert, recorder, result, sim
+    ) -> None:
+        """The loop on ``sim`` (built by :meth:`_record`) and the session's episodes."""
+        from teleop_data.loop import TeleopLoop
+        from teleop_data.safety import SafetyConfig
+        from teleop_data.vr_input import ClutchConfig
+
+        cfg = self.config
+        force, gains = sim.force_config, sim.gains
         safety, clutch = SafetyConfig(), ClutchConfig()
         source = binding.source
         keys: KeyButtons | None = None
         if binding.human:
             keys = KeyButtons(source)
             source = keys
-        sim = TeleopSim(cfg.task, gains=gains, force=force)
         loop = TeleopLoop(
             sim, controller, source, safety=safety, clutch=clutch, expert=expert, beta=cfg.beta
         )
@@ -429,7 +454,7 @@ class RecordSession:
             recorder=recorder,
             session_meta=session_meta,
             common=common,
-            realtime=bool(cfg.realtime or binding.human),
+            realtime=bool(cfg.paced or binding.human),
             viewer=viewer,
             term=term,
             on_tick=binding.on_tick,
@@ -491,6 +516,7 @@ class RecordSession:
                 _pace(run.wall0, ctx.sim.t)
             if ctx.loop.done:
                 break
+        ctx.sim.release()  # a robot: the weight ramps to 0 before the file is finished
         return self._finish_episode(ctx, run)
 
     def _begin_episode(self, ctx: EpisodeContext, k: int, index: int) -> _EpisodeRun:
@@ -654,11 +680,12 @@ def _episode_common(config: SessionConfig, binding, sim, force, gains, safety, c
         "safety": _json(dataclasses.asdict(safety)),
         "clutch": _json(dataclasses.asdict(clutch)),
         "visual": "False",  # the viewer shows a mirror; the physics model is recorded
-        "realtime": str(bool(config.realtime or binding.human)),
+        "realtime": str(bool(config.paced or binding.human)),
         "max_duration_s": repr(sim.task.max_duration_s),
         "success_hold_ticks": str(sim.task.success_hold_ticks),
         "state_spec": str(STATE_SPEC),
     }
+    common.update(config.robot.metadata())
     if config.expert is not None:  # DAgger labels: which expert, how often it drives
         common["expert"] = config.expert
         common["beta"] = repr(float(config.beta))

@@ -19,6 +19,7 @@ import numpy as np
 
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS, PDGains
 from teleop_data.robot_dds.codec import MotorArrays, decode_state, encode_command
+from teleop_data.robot_dds.errors import RobotLinkError
 from teleop_data.robot_dds.guard import CommandGuard, LinkSafetyConfig, Outgoing
 from teleop_data.robot_dds.idl import LowCmd_, LowState_
 from teleop_data.robot_dds.joints import ARM_SLOTS, WEIGHT_SLOT
@@ -35,10 +36,6 @@ from teleop_data.sim import TeleopSim, TickResult
 from teleop_data.tasks import Task
 
 _log = logging.getLogger("teleop_data.robot_dds")
-
-
-class RobotLinkError(RuntimeError):
-    """The robot could not be reached or refused to start; the message says what to check."""
 
 
 @dataclass
