@@ -225,6 +225,33 @@ def _webxr_options(args: argparse.Namespace) -> dict:
     return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
 
 
+def _session_config(args: argparse.Namespace, input_options: dict, robot):
+    """The SessionConfig of record-session's arguments (ValueError names a bad field)."""
+    from recorders.recorder import RecorderConfig
+    from recorders.session import SessionConfig
+
+    return SessionConfig(
+        task=args.task,
+        episodes=args.episodes,
+        out=args.out,
+        controller=args.controller,
+        expert=args.expert,
+        beta=args.beta,
+        input=args.input,
+        force_n=tuple(args.force),
+        seed=args.seed,
+        realtime=args.realtime,
+        viewer=args.viewer,
+        min_free_mb=args.min_free_mb,
+        status_interval_s=args.status_interval,
+        recover=not args.no_recover,
+        verbose=args.verbose,
+        recorder=RecorderConfig(queue_slots=args.queue_size, flush_interval_s=args.flush_interval),
+        input_options=input_options,
+        robot=robot,
+    )
+
+
 def record_main(argv: list[str] | None = None) -> int:
     """``record-session``; returns the exit status (argument errors exit 2 via argparse)."""
     prog = "record-session"
@@ -255,34 +282,13 @@ def record_main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         return _fail(prog, str(e).removeprefix("RobotChoice: ").removeprefix("RobotChoice."), 2)
     try:  # MuJoCo's import runs a subprocess: no file descriptor left is one line too
-        from recorders.recorder import RecorderConfig, RecorderError
-        from recorders.session import RecordSession, SessionConfig, SessionError
+        from recorders.recorder import RecorderError
+        from recorders.session import RecordSession, SessionError
     except OSError as e:
         return _fail(prog, f"cannot start: {e.strerror or e}; raise the open-file limit", 1)
 
     try:
-        config = SessionConfig(
-            task=args.task,
-            episodes=args.episodes,
-            out=args.out,
-            controller=args.controller,
-            expert=args.expert,
-            beta=args.beta,
-            input=args.input,
-            force_n=tuple(args.force),
-            seed=args.seed,
-            realtime=args.realtime,
-            viewer=args.viewer,
-            min_free_mb=args.min_free_mb,
-            status_interval_s=args.status_interval,
-            recover=not args.no_recover,
-            verbose=args.verbose,
-            recorder=RecorderConfig(
-                queue_slots=args.queue_size, flush_interval_s=args.flush_interval
-            ),
-            input_options=input_options,
-            robot=robot,
-        )
+        config = _session_config(args, input_options, robot)
     except ValueError as e:
         return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
     from teleop_data.robot import RobotModelError
