@@ -43,7 +43,7 @@ from recorders.ring import (
 from recorders.writer import WriterOptions, writer_main
 from teleop_data.robot import PALM_SITES
 from teleop_data.schemas import FRAME_TORSO, FRAME_WORLD
-from teleop_data.schemas.tick import CONTROL_TICK
+from teleop_data.schemas.tick import CONTROL_TICK, LABEL_FIELDS, LINK_FIELDS
 
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 """mj_getState spec of MujocoState messages: everything mj_step reads (incl. warm start)."""
@@ -301,18 +301,23 @@ class Recorder:
         t: float = 0.0,
         *,
         labels: bool = False,
+        link: bool = False,
     ) -> None:
         """Open ``path`` (``*.mcap.part``) for a new episode of ``model`` (after the task's
         reset: the attachment is that model) and write its opening records and state.
         ``labels``: the ticks carry the tick table's optional fields (the DAgger labels of
-        ``TickRecord.expert_*``); without, those are neither packed nor written."""
+        ``TickRecord.expert_*``); without, those are neither packed nor written. ``link``: the
+        ticks carry ``TickRecord.link`` (a robot over DDS: state age, counts, weight)."""
         self._check()
         self.start()
         names, parents, ids = tf_bodies(model)
         self._model, self._data = model, data
         if not np.array_equal(ids, np.arange(1, model.nbody)):
             raise ValueError("tf_bodies must list every body but the world, in id order")
-        schema = CONTROL_TICK if labels else CONTROL_TICK.without_optional()
+        optional = (LABEL_FIELDS if labels else ()) + (LINK_FIELDS if link else ())
+        schema = (
+            CONTROL_TICK.with_optional(optional) if optional else CONTROL_TICK.without_optional()
+        )
         self._packer = TickPacker(len(names), schema)
         # Views into MjData, made once: they always show the current poses.
         self._body_pos, self._body_quat = data.xpos[1:], data.xquat[1:]

@@ -555,6 +555,7 @@ class RecordSession:
             episode_meta,
             sim.t,
             labels=ctx.loop.expert is not None,
+            link=cfg.robot.is_robot,
         )
         recorder.event("start", sim.t, detail=f"seed {seed}; input {ctx.common['input']}")
         recorder.log("info", f"episode {index}: {cfg.task}, seed {seed}, {cfg.controller}", sim.t)

@@ -196,6 +196,10 @@ class TeleopSim:
         weight to 0 here (:class:`teleop_data.robot_dds.backend.DdsRobot`); the simulator has
         nothing to release."""
 
+    def link_state(self) -> np.ndarray | None:
+        """(4,) what a robot backend's link saw this tick (``TickRecord.link``); None here."""
+        return None
+
     def close(self) -> None:
         """Free what the backend holds (a robot backend's DDS link); nothing in the simulator."""
 

@@ -189,6 +189,14 @@ class DdsRobot(TeleopSim):
         if got is not None and got is not self._fresh:
             self._apply_state(got)  # a bad one trips the watchdog at the next step
 
+    def link_state(self) -> np.ndarray:
+        """(4,) this tick's link: the newest state's age when the command went out (s), states
+        received so far, of them with a bad CRC, and the weight sent (0 when nothing was)."""
+        st = self.stats
+        age = st.ages[-1] if st.ages else float("inf")
+        weight = st.last.weight if st.last is not None else 0.0
+        return np.array([min(age, 1e9), st.states, st.bad_crc, weight])
+
     # ------------------------------------------------------------------ stopping
     def release(self, timeout_s: float = 1.0) -> None:
         """Ramp the weight to 0 holding the last safe command (≤ ``ramp_out_s`` + one tick),

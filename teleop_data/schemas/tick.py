@@ -92,6 +92,7 @@ class TickField:
 
 
 J = 14  # arm joints, teleop_data.robot.ARM_JOINTS order
+LINK_WIDTH = 4  # TickRecord.link: age s, states, bad CRCs, weight
 
 TICK_FIELDS: tuple[TickField, ...] = (
     TickField(1, "sim_time", "double", "s, control time at the start of the tick", source="t"),
@@ -156,8 +157,23 @@ TICK_FIELDS: tuple[TickField, ...] = (
         J,
         optional=True,
     ),
+    TickField(
+        22,
+        "link",
+        "doubles",
+        "robot over DDS: newest rt/lowstate age at the command (s), states received, states "
+        "with a bad CRC, the arm_sdk weight sent; absent in sim",
+        LINK_WIDTH,
+        column="",
+        optional=True,
+    ),
 )
 """Every ``ControlTick`` field, in field-number order."""
+
+LABEL_FIELDS = ("expert_q_command", "expert_tau_ff")
+"""The optional fields of a session with DAgger labels."""
+LINK_FIELDS = ("link",)
+"""The optional fields of a session that drives a robot over DDS."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +196,16 @@ class TickSchema:
         presence costs the control loop ~1 µs a tick, so a session without an expert does not
         carry them at all)."""
         return replace(self, fields=tuple(f for f in self.fields if not f.optional))
+
+    def with_optional(self, names: tuple[str, ...]) -> TickSchema:
+        """This table with only the optional fields ``names`` (a session packs and writes the
+        optional fields it fills, no others)."""
+        unknown = set(names) - {f.name for f in self.optional}
+        if unknown:
+            raise KeyError(f"not optional tick fields: {sorted(unknown)}")
+        return replace(
+            self, fields=tuple(f for f in self.fields if not f.optional or f.name in names)
+        )
 
     def with_field(self, f: TickField) -> TickSchema:
         """This table plus ``f`` (for tests of what a new field reaches)."""

@@ -38,7 +38,7 @@ class Pose(_message.Message):
     def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quat, _Mapping]] = ...) -> None: ...
 
 class ControlTick(_message.Message):
-    __slots__ = ("sim_time", "tick", "episode", "q", "qd", "tau", "q_command", "tau_ff", "engaged", "grippers", "held", "observation_vr", "observation_state", "observation_task", "observation_environment_state", "target", "hand", "success", "frames", "expert_q_command", "expert_tau_ff")
+    __slots__ = ("sim_time", "tick", "episode", "q", "qd", "tau", "q_command", "tau_ff", "engaged", "grippers", "held", "observation_vr", "observation_state", "observation_task", "observation_environment_state", "target", "hand", "success", "frames", "expert_q_command", "expert_tau_ff", "link")
     SIM_TIME_FIELD_NUMBER: _ClassVar[int]
     TICK_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
@@ -60,6 +60,7 @@ class ControlTick(_message.Message):
     FRAMES_FIELD_NUMBER: _ClassVar[int]
     EXPERT_Q_COMMAND_FIELD_NUMBER: _ClassVar[int]
     EXPERT_TAU_FF_FIELD_NUMBER: _ClassVar[int]
+    LINK_FIELD_NUMBER: _ClassVar[int]
     sim_time: float
     tick: int
     episode: int
@@ -81,7 +82,8 @@ class ControlTick(_message.Message):
     frames: int
     expert_q_command: _containers.RepeatedScalarFieldContainer[float]
     expert_tau_ff: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, sim_time: _Optional[float] = ..., tick: _Optional[int] = ..., episode: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., q_command: _Optional[_Iterable[float]] = ..., tau_ff: _Optional[_Iterable[float]] = ..., engaged: _Optional[_Iterable[bool]] = ..., grippers: _Optional[_Iterable[float]] = ..., held: _Optional[_Iterable[bool]] = ..., observation_vr: _Optional[_Iterable[float]] = ..., observation_state: _Optional[_Iterable[float]] = ..., observation_task: _Optional[_Iterable[float]] = ..., observation_environment_state: _Optional[_Iterable[float]] = ..., target: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., hand: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., success: _Optional[bool] = ..., frames: _Optional[int] = ..., expert_q_command: _Optional[_Iterable[float]] = ..., expert_tau_ff: _Optional[_Iterable[float]] = ...) -> None: ...
+    link: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, sim_time: _Optional[float] = ..., tick: _Optional[int] = ..., episode: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., q_command: _Optional[_Iterable[float]] = ..., tau_ff: _Optional[_Iterable[float]] = ..., engaged: _Optional[_Iterable[bool]] = ..., grippers: _Optional[_Iterable[float]] = ..., held: _Optional[_Iterable[bool]] = ..., observation_vr: _Optional[_Iterable[float]] = ..., observation_state: _Optional[_Iterable[float]] = ..., observation_task: _Optional[_Iterable[float]] = ..., observation_environment_state: _Optional[_Iterable[float]] = ..., target: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., hand: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., success: _Optional[bool] = ..., frames: _Optional[int] = ..., expert_q_command: _Optional[_Iterable[float]] = ..., expert_tau_ff: _Optional[_Iterable[float]] = ..., link: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Command(_message.Message):
     __slots__ = ("sim_time", "tick", "controller", "q_target", "tau_ff", "q_command", "tau_ff_command", "grippers", "held")
