@@ -146,13 +146,15 @@ class DdsRobot(TeleopSim):
         return TickResult(tau=self._tau.copy(), forces=np.zeros((2, 3)))
 
     def _watchdog(self) -> None:
-        """Trip the guard on a state older than the bound, a bad CRC or a non-finite state."""
+        """Trip the guard on a state older than the bound or with a bad CRC (checked as it
+        arrived); a non-finite state trips it when read (:meth:`_read_state`). Cheap: it runs
+        between the controller's output and the publish."""
         got = self._inbox.latest()
         now = time.monotonic()
         age = now - got.arrived if got is not None else float("inf")
         self.stats.ages.append(age)
-        if got is not None and got is not self._fresh and not self._apply_state(got):
-            self.guard.trip("watchdog: state with a bad CRC or a non-finite value")
+        if got is not None and not got.crc_ok:
+            self.guard.trip("watchdog: state with a bad CRC")
         elif age > self.link.state_timeout_s:
             self.guard.trip(
                 f"watchdog: state {1e3 * age:.0f} ms old (> {1e3 * self.link.state_timeout_s:g})"
@@ -186,8 +188,9 @@ class DdsRobot(TeleopSim):
     def _read_state(self) -> None:
         got = self._inbox.latest()
         self.stats.states, self.stats.bad_crc = self._inbox.count, self._inbox.bad_crc
-        if got is not None and got is not self._fresh:
-            self._apply_state(got)  # a bad one trips the watchdog at the next step
+        if got is not None and got is not self._fresh and got.crc_ok:
+            if not self._apply_state(got):
+                self.guard.trip("watchdog: state with a non-finite value")
 
     def link_state(self) -> np.ndarray:
         """(4,) this tick's link: the newest state's age when the command went out (s), states
