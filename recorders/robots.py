@@ -11,6 +11,8 @@ import dataclasses
 from dataclasses import dataclass
 
 ROBOTS = ("sim", "dds")
+LINK_LOGGER = "teleop_data.robot_dds"
+"""The DDS link's logger (teleop_data.robot_dds.backend): holds, ramps, the dry run's lines."""
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,21 @@ class RobotChoice:
         from teleop_data.robot_dds.transport import DdsConfig
 
         dds = DdsConfig(domain=self.domain, interface=self.interface)
+        if self.dry_run:
+            _show_dry_run_log()
         return DdsRobot(task, dds=dds, gains=gains, dry_run=self.dry_run)
+
+
+def _show_dry_run_log() -> None:
+    """The dry run's INFO lines (what would have been sent) go to stderr."""
+    import logging
+
+    log = logging.getLogger(LINK_LOGGER)
+    if not log.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        log.addHandler(handler)
+    log.setLevel(logging.INFO)
 
 
 def _json(obj) -> str:
