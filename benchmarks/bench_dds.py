@@ -113,8 +113,14 @@ def run_ticks(loop, seed: int, max_ticks: int) -> list:
     return recs
 
 
-def tracking(recs: list) -> float:
-    """Mean palm tracking error (cm) over the engaged ticks."""
+def joint_error(recs: list) -> float:
+    """Mean |q_command − q| (rad) over the ticks and joints: how well the arms follow the
+    joint command, whatever the operator and the IK asked."""
+    return float(np.mean([np.abs(r.q_command - r.q) for r in recs]))
+
+
+def tracking(recs: list) -> tuple[float, float]:
+    """Mean palm tracking error (cm) over the engaged ticks, and :func:`joint_error`."""
     from teleop_data.metrics import EpisodeTrace, episode_metrics
 
     trace = EpisodeTrace(
@@ -129,10 +135,10 @@ def tracking(recs: list) -> float:
         engaged=[r.engaged for r in recs],
         success=False,
     )
-    return episode_metrics(trace)["tracking_error_cm"]
+    return episode_metrics(trace)["tracking_error_cm"], joint_error(recs)
 
 
-def sim_episode(task: str, seed: int, max_ticks: int) -> float:
+def sim_episode(task: str, seed: int, max_ticks: int) -> tuple[float, float]:
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
     from teleop_data.operators import make_operator
@@ -163,7 +169,7 @@ def main() -> None:
             wire += lat
             e_sim = sim_episode(task, seed, n)
             rows.append((task, seed, n, e_sim, e_dds, steps))
-            print(task, seed, n, f"sim {e_sim:.2f} cm, dds {e_dds:.2f} cm, {steps:.0f} steps/s")
+            print(task, seed, n, f"sim {e_sim}, dds {e_dds}, {steps:.0f} steps/s")
     body = report(args, rows, publish, wire)
     print(body)
     if not args.no_write:
@@ -192,13 +198,17 @@ def report(args, rows, publish, wire) -> str:
         f"≤ {pct(publish, 50) + pct(wire, 50):.2f} ms, p99 ≤ {pct(publish, 99) + pct(wire, 99):.2f}"
         " ms (targets: 2 ms, 5 ms).",
         "",
-        "| task | seed | ticks | ik in process cm | ik over DDS cm | ratio | robot steps/s |",
-        "|---|---|---|---|---|---|---|",
+        "Palm tracking (cm, target vs palm, engaged ticks) and joint tracking (mrad, mean "
+        "|q_command − q|), `ik` in process vs over DDS:",
+        "",
+        "| task | seed | ticks | palm in process | palm over DDS | ratio | joint in process | "
+        "joint over DDS | ratio | robot steps/s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for task, seed, n, e_sim, e_dds, rate in rows:
+    for task, seed, n, (p_sim, j_sim), (p_dds, j_dds), rate in rows:
         lines.append(
-            f"| {task} | {seed} | {n} | {e_sim:.2f} | {e_dds:.2f} | {e_dds / e_sim:.2f} | "
-            f"~{rate:.0f} |"
+            f"| {task} | {seed} | {n} | {p_sim:.2f} | {p_dds:.2f} | {p_dds / p_sim:.2f} | "
+            f"{1e3 * j_sim:.1f} | {1e3 * j_dds:.1f} | {j_dds / j_sim:.2f} | ~{rate:.0f} |"
         )
     return "\n".join(lines) + "\n"
 
