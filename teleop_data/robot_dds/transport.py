@@ -32,11 +32,14 @@ LOWSTATE_TOPIC = "rt/lowstate"
 MAX_DOMAIN_ID = 232
 """The DDS specification's largest domain id for the default port mapping."""
 
-_LOOPBACK_XML = """<CycloneDDS><Domain Id="any"><General><Interfaces>
-<NetworkInterface name="{iface}"/></Interfaces><AllowMulticast>false</AllowMulticast></General>
-<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>32
-</MaxAutoParticipantIndex><Peers><Peer Address="127.0.0.1"/></Peers></Discovery>
-</Domain></CycloneDDS>"""
+_LOOPBACK_XML = (
+    '<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface {attr}="{iface}"/>'
+    "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
+    "<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>32"
+    '</MaxAutoParticipantIndex><Peers><Peer Address="127.0.0.1"/></Peers></Discovery>'
+    "</Domain></CycloneDDS>"
+)
+"""Loopback has no multicast: unicast discovery to 127.0.0.1, up to 32 participants."""
 _INTERFACE_XML = """<CycloneDDS><Domain Id="any"><General><Interfaces>
 <NetworkInterface {attr}="{iface}" priority="default" multicast="default"/></Interfaces>
 </General></Domain></CycloneDDS>"""
@@ -80,14 +83,13 @@ class DdsConfig:
         i = self.interface
         if i is None:
             return None
-        if is_loopback(i):
-            return _LOOPBACK_XML.format(iface="lo" if i == "lo" else i)
         try:
             ipaddress.ip_address(i)
             attr = "address"
         except ValueError:
             attr = "name"
-        return _INTERFACE_XML.format(attr=attr, iface=i)
+        template = _LOOPBACK_XML if is_loopback(i) else _INTERFACE_XML
+        return template.format(attr=attr, iface=i)
 
 
 _domains: dict[int, tuple[Domain, str | None]] = {}

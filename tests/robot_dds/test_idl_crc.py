@@ -164,3 +164,36 @@ def test_seal_and_check_round_trip_over_serialisation() -> None:
 def test_crc_words_rejects_a_partial_word() -> None:
     with pytest.raises(ValueError, match="4-byte words"):
         crc32_words(b"abc")
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_codec_bytes_equal_the_idl_serialiser_both_ways(seed: int) -> None:
+    from teleop_data.robot_dds.codec import (
+        MotorArrays,
+        StateTemplate,
+        decode_command,
+        decode_state,
+        encode_command,
+    )
+    from teleop_data.robot_dds.joints import ARM_SLOTS
+
+    rng = np.random.default_rng(seed)
+    cols = [np.float32(rng.normal(size=N_MOTORS)).astype(float) for _ in range(5)]
+    arrays = MotorArrays(*cols)
+    msg = LowCmd_(mode_machine=3)
+    for i in range(N_MOTORS):
+        msg.motor_cmd[i] = MotorCmd_(1, *(float(c[i]) for c in cols))
+    assert encode_command(arrays, mode=1, mode_machine=3) == seal(msg).serialize()
+    back, ok = decode_command(msg.serialize())
+    assert ok and all(
+        np.array_equal(getattr(back, k), c)
+        for k, c in zip("q dq tau kp kd".split(), cols, strict=True)
+    )
+
+    q, dq, tau = (np.float32(rng.normal(size=14)).astype(float) for _ in range(3))
+    raw = StateTemplate.new().encode(1234, ARM_SLOTS, q, dq, tau)
+    state = LowState_.deserialize(raw)
+    assert crc_ok(state) and state.tick == 1234 and raw == state.serialize()
+    assert [state.motor_state[s].q for s in ARM_SLOTS] == q.tolist()
+    tick, m, ok = decode_state(raw)
+    assert ok and tick == 1234 and np.array_equal(m.dq[ARM_SLOTS], dq)
