@@ -52,6 +52,10 @@ if TYPE_CHECKING:  # imported lazily at run time: the loop loads MuJoCo
 
 SAFETY_LOGGER = "teleop_data.safety"
 SIGNAL_REPEAT_S = 1.0
+INPUT_LOSS_S = 1.0
+"""With a robot, an episode whose input delivers no frame for this long (s of control ticks: a
+dead headset, a closed page) ends as interrupted ("input lost") and the arms are released (the
+weight ramps to 0); in sim the arms just hold."""
 """A second identical SIGINT/SIGTERM within this many seconds of the first is the same stop
 request (a process group's signal plus its copy forwarded by ``uv run``), not an abort."""
 
@@ -232,6 +236,7 @@ class _EpisodeRun:
     held_prev: bool = False
     stopped: str | None = None
     next_viewer_sync: float = 0.0
+    silent_ticks: int = 0  # consecutive ticks without a controller frame
 
 
 @dataclass
@@ -503,6 +508,9 @@ class RecordSession:
             ctx.recorder.tick(rec, raw, wait=not ctx.realtime)
             run.ticks += 1
             self._record_tick_side_channels(ctx, run, rec)
+            if self._input_lost(run, rec):
+                run.stopped = "input lost"
+                break
             if run.ticks % 50 == 0 and not self._disk_ok(ctx):
                 run.stopped = self._stop
                 break
@@ -518,6 +526,15 @@ class RecordSession:
                 break
         ctx.sim.release()  # a robot: the weight ramps to 0 before the file is finished
         return self._finish_episode(ctx, run)
+
+    def _input_lost(self, run: _EpisodeRun, rec) -> bool:
+        """Whether a robot's input has been silent for :data:`INPUT_LOSS_S` (never in sim)."""
+        if not self.config.robot.is_robot:
+            return False
+        run.silent_ticks = 0 if rec.frames else run.silent_ticks + 1
+        from teleop_data.robot import CONTROL_DT
+
+        return run.silent_ticks * CONTROL_DT >= INPUT_LOSS_S - 1e-9
 
     def _begin_episode(self, ctx: EpisodeContext, k: int, index: int) -> _EpisodeRun:
         """Reset the loop with the episode's seed and open its file (metadata, model, state)."""

@@ -48,3 +48,42 @@ def test_a_dds_session_records_measured_state_and_link_timing(tmp_path, dds) -> 
     assert weight[0] < 0.05 and weight.max() == 1.0  # ramped in from 0
     meta = read_metadata(path)["episode"]
     assert meta["robot"] == "dds" and json.loads(meta["robot_config"])["domain"] == dds.domain
+
+
+class _GoesSilent:
+    """The scripted operator, until control time ``after_s``; no frame after (a dead headset)."""
+
+    def __init__(self, inner, after_s: float) -> None:
+        self.inner, self.after_s = inner, after_s
+
+    def reset(self, scene, rng) -> None:
+        self.inner.reset(scene, rng)
+
+    def poll(self, t, scene):
+        return self.inner.poll(t, scene) if t < self.after_s else []
+
+
+def test_a_dead_input_ends_the_episode_and_releases_the_arms(tmp_path, dds, monkeypatch):
+    import recorders.session as session_module
+    from recorders.inputs import make_input
+
+    def silent_input(spec, task, **options):
+        binding = make_input(spec, task, **options)
+        binding.source = _GoesSilent(binding.source, after_s=1.5)
+        return binding
+
+    monkeypatch.setattr(session_module, "make_input", silent_input)
+    robot = SimRobot(SimRobotConfig(task="pick_place", dds=dds))
+    robot.start_thread()
+    choice = RobotChoice("dds", dds.domain, dds.interface)
+    try:
+        result = RecordSession(
+            SessionConfig(out=tmp_path, robot=choice, status_interval_s=10.0)
+        ).run()
+    finally:
+        robot.close()
+    entry = result.episodes[0]
+    assert result.stopped_by is None and entry.outcome == "interrupted"
+    # frames until t = 1.5 s (75 ticks), then 1.0 s of silence (50 ticks)
+    assert entry.ticks == 75 + 50, entry.ticks
+    assert robot.command.weight == 0.0
