@@ -70,7 +70,8 @@ class ArmCommand:
 class SimRobot:
     """The DDS node; :meth:`run` serves until ``stop`` is set. Fault hooks for tests:
     ``publishing`` (clear it: no states go out), ``corrupt_next`` (that many states go out
-    with a wrong CRC), ``delay_s`` (each state is held this long before it goes out)."""
+    with a wrong CRC), ``delay_s`` (each state is held this long before it goes out),
+    ``drop_fraction`` (that share of states, drawn from ``drop_rng``, is not sent)."""
 
     def __init__(self, config: SimRobotConfig) -> None:
         self.config = config
@@ -93,6 +94,8 @@ class SimRobot:
         self.publishing.set()
         self.corrupt_next = 0
         self.delay_s = 0.0
+        self.drop_fraction = 0.0
+        self.drop_rng = np.random.default_rng(config.seed)
         self.stop = threading.Event()
 
     def _take_command(self) -> None:
@@ -140,6 +143,8 @@ class SimRobot:
 
     def _publish(self, tau: np.ndarray) -> None:
         if not self.publishing.is_set():
+            return
+        if self.drop_fraction and self.drop_rng.random() < self.drop_fraction:
             return
         d, ix = self.sim.data, self.sim.index
         tick_ms = int(round(1e3 * self.steps / self.config.rate_hz))

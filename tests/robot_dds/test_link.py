@@ -172,3 +172,70 @@ def test_dry_run_publishes_nothing_and_logs_each_command(robot, dds, caplog) -> 
         assert len(lines) == 20 and "rt/arm_sdk: weight 1.000" in lines[-1]
     finally:
         sim.close()
+
+
+class _Garbage:
+    """A controller gone wrong: seeded random joint targets and torques, some non-finite."""
+
+    name = "garbage"
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, q) -> None:
+        self.q0 = np.array(q)
+
+    def act(self, obs, active):
+        if self.rng.random() < 0.1:  # now and then a plausible command
+            return self.q0.copy(), np.zeros(14)
+        q = self.rng.normal(0.0, 5.0, 14)
+        tau = self.rng.normal(0.0, 100.0, 14)
+        q[self.rng.random(14) < 0.2] = self.rng.choice([np.nan, np.inf, -np.inf, 1e30])
+        tau[self.rng.random(14) < 0.2] = np.nan
+        return q, tau
+
+    def sync(self, q) -> None:
+        pass
+
+
+def test_a_fuzzing_controller_never_gets_a_bad_command_onto_the_wire(robot, dds) -> None:
+    sim = DdsRobot(TASK, dds=dds, link=LINK)
+    loop = TeleopLoop(sim, _Garbage(0), make_operator(TASK))
+    try:
+        loop.reset(0)
+        for _ in range(60):
+            loop.tick()
+        time.sleep(0.05)
+        assert sim.stats.published >= 59 and robot.rejected == 0
+        _assert_all_applied_within_limits(robot, sim)
+        # the rate bound, as applied (one process: delivery is local, nothing is dropped)
+        q = np.array([c.q for c in robot.applied])
+        assert np.abs(np.diff(q, axis=0)).max() <= LINK.max_step_rad + 1e-6
+    finally:
+        sim.close()
+
+
+def test_dropping_half_the_states_does_not_trip_the_watchdog(robot, dds) -> None:
+    robot.drop_fraction = 0.5  # ~250 Hz of states left: never 50 ms without one
+    loop, sim = _loop(dds)
+    try:
+        _active(loop, sim, 40)
+        assert sim.guard.trip_reason is None
+    finally:
+        sim.close()
+
+
+def test_the_sim_robot_ignores_a_command_with_a_bad_crc(robot, dds) -> None:
+    from teleop_data.robot_dds.codec import MotorArrays, encode_command
+    from teleop_data.robot_dds.idl import LowCmd_
+    from teleop_data.robot_dds.transport import ARM_SDK_TOPIC, RawWriter, participant
+
+    writer = RawWriter(participant(dds), ARM_SDK_TOPIC, LowCmd_)
+    m = MotorArrays.zeros()
+    m.q[29] = 1.0  # full weight, zero gains: the arms would go limp
+    bad = encode_command(m)[:-4] + bytes(4)
+    end = time.monotonic() + 5.0
+    while robot.rejected == 0 and time.monotonic() < end:
+        writer.write(bad)
+        time.sleep(0.02)
+    assert robot.rejected >= 1 and robot.command is None and len(robot.applied) == 0
