@@ -123,6 +123,7 @@ def _reached(p: subprocess.Popen, at_least: float, timeout_s: float = 60.0) -> f
     return max([float(m.group(1)) for m in t_re.finditer(rest)] + [float(m.group(1))])
 
 
+@pytest.mark.slow  # two processes start (~8 s)
 def test_kill_9_of_a_robot_session_loses_at_most_about_a_second(tmp_path, dds) -> None:
     from recorders.cli import recover_main
     from recorders.reading import iter_messages
@@ -156,6 +157,7 @@ def test_kill_9_of_a_robot_session_loses_at_most_about_a_second(tmp_path, dds) -
                     p.kill()
 
 
+@pytest.mark.slow  # two processes start (~8 s)
 def test_killing_the_sim_robot_trips_the_watchdog_and_the_session_carries_on(tmp_path, dds) -> None:
     from recorders.reading import iter_messages
     from teleop_data.schemas import TOPIC_TICK
