@@ -26,14 +26,17 @@ from teleop_data.schemas.teleop.v1 import teleop_pb2 as v1
 
 SCHEMA_PACKAGE = "teleop.v1"
 """The protobuf package of our own messages (see ``teleop/v1/teleop.proto``)."""
-RECORDING_FORMAT = "g1-teleop-mcap/2"
+RECORDING_FORMAT = "g1-teleop-mcap/3"
 """Version of the file layout (topics, metadata records, attachment) and of the tick table
 (:mod:`teleop_data.schemas.tick`). Bumped when a reader of the previous version would misread
 a file, and when the tick table changes. Readers read every version in
 :data:`READABLE_FORMATS`. /2: ControlTick may carry the expert's command (DAgger labels,
-fields 20–21; the ``episode`` record then names the ``expert``, ``beta`` and the ``driver``)."""
-READABLE_FORMATS = ("g1-teleop-mcap/1", "g1-teleop-mcap/2")
-"""Every format this code reads: /1 files are /2 files without labels."""
+fields 20–21; the ``episode`` record then names the ``expert``, ``beta`` and the ``driver``).
+/3: ControlTick may carry a robot's DDS link (field 22, ``link``; the ``episode`` record then
+names the ``robot``, its ``robot_config`` and ``link_safety``)."""
+READABLE_FORMATS = ("g1-teleop-mcap/1", "g1-teleop-mcap/2", "g1-teleop-mcap/3")
+"""Every format this code reads: /1 files are /2 files without labels, /2 files are /3 files
+without a link."""
 MESSAGE_ENCODING = "protobuf"
 
 # ----------------------------------------------------------------------------- topics
