@@ -147,10 +147,16 @@ def resolve_args(
         v = getattr(args, flag)
         if v is not None:
             _set(base, dotted, v)
+    flagged = {
+        dotted: flag for flag, dotted in FLAG_FIELDS.items() if getattr(args, flag) is not None
+    }
     for item in args.set:
         key, sep, raw = item.partition("=")
         if not sep:
             raise ValueError(f"--set {item!r}: expected SECTION.FIELD=VALUE")
+        if key in flagged:  # --set used to win silently (an lr-0 control that trained)
+            flag = "--" + flagged[key].replace("_", "-")
+            raise ValueError(f"{key} is given twice, by {flag} and by --set {item}: give it once")
         try:
             value = json.loads(raw)
         except json.JSONDecodeError:

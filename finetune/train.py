@@ -51,7 +51,9 @@ class Learner:
         if init_std:  # a resumed actor keeps its learned std
             self.actor.init_std(cfg.actor.std_q_rad, cfg.actor.std_tau_nm)
         policy.train()
-        self.critic = Critic(cfg.critic.hidden, cfg.critic.privileged)
+        with torch.random.fork_rng():  # seeded: a run and its lr-0 control share their critic
+            torch.manual_seed(2_000_003 * cfg.rollout.seed + 0xC417)
+            self.critic = Critic(cfg.critic.hidden, cfg.critic.privileged)
         self.ppo = PPO(self.actor, self.critic, cfg.ppo, cfg.actor, cfg.critic)
         self.curriculum = Curriculum(cfg.curriculum, cfg.env.num_envs)
         self.gen = torch.Generator().manual_seed(cfg.rollout.seed)

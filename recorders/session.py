@@ -52,12 +52,12 @@ if TYPE_CHECKING:  # imported lazily at run time: the loop loads MuJoCo
 
 SAFETY_LOGGER = "teleop_data.safety"
 SIGNAL_REPEAT_S = 1.0
+"""A second identical SIGINT/SIGTERM within this many seconds of the first is the same stop
+request (a process group's signal plus its copy forwarded by ``uv run``), not an abort."""
 INPUT_LOSS_S = 1.0
 """With a robot, an episode whose input delivers no frame for this long (s of control ticks: a
 dead headset, a closed page) ends as interrupted ("input lost") and the arms are released (the
 weight ramps to 0); in sim the arms just hold."""
-"""A second identical SIGINT/SIGTERM within this many seconds of the first is the same stop
-request (a process group's signal plus its copy forwarded by ``uv run``), not an abort."""
 
 
 class SessionError(RuntimeError):

@@ -86,3 +86,21 @@ def test_bc_pipeline_checks_its_settings_and_output(blocker: Path, tmp_path: Pat
         f"bc-pipeline: OUT: {blocker} is a file, not a folder; choose another OUT"
     )
     assert blocker.read_text() == "keep me"
+
+
+def test_learned_pipeline_checks_its_settings_and_output(
+    blocker: Path, bc: Path, tmp_path: Path
+) -> None:
+    out = str(tmp_path / "out")
+    assert one_line(run("learned-pipeline", OUT=str(blocker))) == (
+        f"learned-pipeline: OUT: {blocker} is a file, not a folder; choose another OUT"
+    )
+    assert one_line(run("learned-pipeline", OUT=out, STEPS="many")) == (
+        "learned-pipeline: STEPS must be an integer ≥ 1, got 'many'"
+    )
+    assert one_line(run("learned-pipeline", OUT=out, STUDENT=str(tmp_path / "none"))) == (
+        f"learned-pipeline: STUDENT={tmp_path / 'none'} is not a pretrained_model folder "
+        "(no config.json)"
+    )
+    assert not Path(out).exists()  # refused before anything was made
+    assert blocker.read_text() == "keep me"

@@ -158,3 +158,23 @@ def test_mlp_variant_needs_an_mlp_core_policy(tmp_path) -> None:
         assert out.returncode == 2, out.stderr
         assert "needs MLP_BC=FOLDER" in out.stderr and "--policy.core=mlp" in out.stderr
         assert not (tmp_path / "o").exists()
+
+
+def test_the_critic_starts_from_the_seed(tiny_policy, tmp_path) -> None:
+    """Two runs with one seed (a run and its lr-0 control) start from the same critic; its
+    initialisation once came from the unseeded global generator, so a control's critic warmed
+    up differently (explained variance 0.01 against −0.32 at iteration 1) and its episodes
+    parted from the run's before the actor had moved."""
+
+    def critic(seed: int) -> dict[str, torch.Tensor]:
+        cfg = FinetuneConfig(
+            policy=str(tiny_policy), out=str(tmp_path / str(seed)), env=EnvConfig(kind="standin")
+        )
+        cfg.rollout.seed = seed
+        torch.manual_seed(seed + 17)  # the global generator's state must not matter
+        return Learner(cfg, tiny_policy).critic.state_dict()
+
+    a, b, c = critic(0), critic(0), critic(1)
+    weights = [k for k, v in a.items() if v.ndim >= 2]
+    assert weights and all(torch.equal(a[k], b[k]) for k in a)
+    assert all(not torch.equal(a[k], c[k]) for k in weights)

@@ -150,3 +150,16 @@ def test_bench_threads_option() -> None:
     for bad in ("0/1", "2", "a/b", "1/-1"):
         with pytest.raises(argparse.ArgumentTypeError, match="T/U.*auto"):
             threads_arg(bad)
+
+
+def test_a_field_given_by_its_flag_and_by_set_is_refused() -> None:
+    """--actor-lr 0 beside --set actor.lr=2e-5 once trained a "control" silently (--set won)."""
+    from finetune.cli import build_parser, config_from_args
+
+    base = ["--policy", "p", "--out", "o"]
+    args = build_parser().parse_args(base + ["--actor-lr", "0", "--set", "actor.lr=2e-5"])
+    with pytest.raises(ValueError, match=r"actor.lr is given twice, by --actor-lr and by --set"):
+        config_from_args(args)
+    ok = build_parser().parse_args(base + ["--actor-lr", "0", "--set", "actor.lr_min=2e-5"])
+    cfg, _ = config_from_args(ok)
+    assert cfg.actor.lr == 0.0 and cfg.actor.lr_min == 2e-5
