@@ -9,9 +9,10 @@ should cost about 2× (ratio ≈ 0.5), not a collapse.
 Workloads (each with its thread settings as variants, so the defaults are compared with the
 alternatives in the same run):
 
-- ``ppo``: ``python -m finetune.bench`` end to end (the real learner loop, default-size policy,
-  16 slots × 64 ticks, ``--iterations`` iterations; median env steps/s of the iterations
-  after the first), with ``auto`` thread counts (the config's defaults) and ``1/1``;
+- ``ppo``: ``finetune-ppo`` from ``models/student`` for ``--iterations`` iterations of 16 slots
+  × 64 ticks (median env steps/s of the iterations after the first), with every thread pool
+  on the cores, with one thread for the rollout's torch and the update (the defaults) and the
+  physics pool on the cores, and with every pool on one thread;
 - ``vec``: ``python -m benchmarks.bench_vec_env`` at N = 16 on one task (env steps/s) with the
   batch's default threads and with 1;
 - ``evaluate``: ``evaluate --jobs 2`` of ``--episodes`` ``ik`` door episodes at 30 N (episodes
@@ -61,13 +62,24 @@ def _run(cmd: list[str], env: dict[str, str], timeout: float) -> tuple[str, floa
 
 
 def ppo(threads: str, env: dict[str, str], args: argparse.Namespace) -> float:
-    """End-to-end PPO env steps/s (median of the iterations after the first)."""
+    """``finetune-ppo`` from ``models/student`` (16 slots × 64 ticks an iteration, no
+    randomisation): the median env steps/s of its iterations after the first. ``threads``:
+    ``T/U/P`` = rollout torch threads / update threads / physics threads, each a number,
+    ``cores`` (None: the cores this process may use) or ``default`` (the config's default)."""
+    flags: list[str] = []
+    names = ("torch_threads", "update_threads", "env.physics_threads")
+    for name, v in zip(names, threads.split("/"), strict=True):
+        if v != "default":
+            flags += ["--set", f"{name}={'null' if v == 'cores' else v}"]
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "bench.json"
-        cmd = [sys.executable, "-m", "finetune.bench", "--sizes", "default", "--no-grid"]
-        cmd += ["--iterations", str(args.iterations), "--threads", threads, "--json", str(out)]
+        out = Path(tmp) / "run"
+        cmd = [str(Path(sys.executable).with_name("finetune-ppo")), "--policy", "models/student"]
+        cmd += ["--out", str(out), "--steps", str(1024 * args.iterations), "--num-envs", "16"]
+        cmd += ["--steps-per-env", "64", "--quiet", "--set", "env.randomization=false"]
+        cmd += ["--checkpoint-every", "1000", *flags]
         _run(cmd, env, 1800)
-        return float(json.loads(out.read_text())["end_to_end"][0]["steps_per_s"])
+        log = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
+        return statistics.median(r["steps_per_s"] for r in log[1:] or log)
 
 
 def vec(threads: str, env: dict[str, str], args: argparse.Namespace) -> float:
@@ -91,7 +103,7 @@ def evaluate(threads: str, env: dict[str, str], args: argparse.Namespace) -> flo
 
 
 WORKLOADS = {
-    "ppo": (ppo, ("auto", "1/1"), "env steps/s"),
+    "ppo": (ppo, ("cores/cores/cores", "1/1/cores", "1/1/1"), "env steps/s"),
     "vec": (vec, ("auto", "1"), "env steps/s"),
     "evaluate": (evaluate, ("auto",), "episodes/s"),
 }
@@ -127,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--workloads", nargs="+", default=list(WORKLOADS), choices=list(WORKLOADS))
     ap.add_argument("--reps", type=int, default=3, help="alternating quiet/busy pairs (median)")
-    ap.add_argument("--iterations", type=int, default=4, help="PPO iterations per run")
+    ap.add_argument("--iterations", type=int, default=8, help="PPO iterations per run")
     ap.add_argument("--episodes", type=int, default=4, help="evaluate episodes per task")
     ap.add_argument("--env", type=_kv, action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--write", action="store_true", help="write docs/benchmarks.md section")

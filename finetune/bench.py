@@ -272,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[(None, None)],
         metavar="T/U|auto",
         help="FinetuneConfig.torch_threads / update_threads of the end-to-end run, e.g. 1/1; "
-        "auto: the config's defaults (the cores available); several: one run each, in turn, "
+        "auto: the cores available (None); several: one run each, in turn, "
         "per size (default auto)",
     )
     p.add_argument("--json", type=Path, help="also write the results here")

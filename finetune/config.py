@@ -363,17 +363,18 @@ class FinetuneConfig:
     """Output folder: checkpoints/<step>/pretrained_model (+ last), train_log.jsonl."""
     checkpoint_every: int = 10
     """Iterations between checkpoints (the last iteration always writes one)."""
-    torch_threads: int | None = None
+    torch_threads: int | None = 1
     """torch threads of each rollout worker (its policy steps) and of the learner outside its
     update; None: the cores this process may use ÷ the workers, resolved when the run starts and
-    saved. The env's physics pool and the policy step alternate, so they do not compete."""
-    update_threads: int | None = None
+    saved. The default 1 holds up on a shared machine: on the 2-core VM one thread (with the
+    update's) ran as fast as the cores when the machine was quiet, and 2.4× faster beside one
+    CPU-bound process (docs/benchmarks.md, *Throughput beside a CPU-bound competitor*)."""
+    update_threads: int | None = 1
     """torch threads of the learner's update (critic values, GAE inputs, the PPO epochs);
-    None: the cores this process may use, resolved when the run starts and saved. Rollout and
-    update alternate, so the physics pool and the rollout workers are idle while it runs: on the
-    2-core VM, 2 threads made the update 1.6× faster than 1 (docs/design.md, *Session 7*). On a
-    machine shared with other CPU-bound work set both to 1: there a thread waiting for a busy
-    core made the same update ~18× slower."""
+    None: the cores this process may use, resolved when the run starts and saved. On the quiet
+    2-core VM 2 threads made the update itself 1.6× faster (docs/design.md, *Session 7*), but
+    the update is a few % of an iteration; beside a CPU-bound process a thread waiting for a
+    busy core made the same update ~18× slower, hence the default 1."""
     env: EnvConfig = field(default_factory=EnvConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)

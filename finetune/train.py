@@ -150,7 +150,7 @@ class Learner:
 
 def resolve_threads(cfg: FinetuneConfig) -> None:
     """Fill ``cfg.torch_threads`` (cores ÷ workers) and ``cfg.update_threads`` (cores) where
-    they are None, from the cores this process may use."""
+    they are None (asked for: the defaults are 1), from the cores this process may use."""
     cores = available_cores()
     if cfg.torch_threads is None:
         cfg.torch_threads = max(1, cores // cfg.rollout.workers)

@@ -112,19 +112,24 @@ def test_overlap_bc_reaches_the_worker_specs() -> None:
     assert [s.overlap_bc for s in config_worker_specs(cfg, "p", 2)] == [True, True]
 
 
-def test_thread_defaults_are_the_cores_and_saved(tmp_path) -> None:
-    """torch_threads / update_threads None resolve, when the learner starts, to the cores ÷
-    the workers and to the cores; the config the run saves holds them."""
+def test_thread_counts_default_to_one_none_is_the_cores_and_saved(tmp_path) -> None:
+    """torch_threads / update_threads default to 1 (they hold up beside other CPU-bound work);
+    None resolves, when the learner starts, to the cores ÷ the workers and to the cores; the
+    config the run saves holds them."""
     from helpers import make_tiny_policy_folder
 
     from finetune.train import Learner
     from teleop_data.vec_env import available_cores
 
     folder = make_tiny_policy_folder(tmp_path / "bc")
+    assert (FinetuneConfig.torch_threads, FinetuneConfig.update_threads) == (1, 1)
     cfg = FinetuneConfig(
-        policy=str(folder), out=str(tmp_path / "o"), env=EnvConfig(kind="standin", num_envs=2)
+        policy=str(folder),
+        out=str(tmp_path / "o"),
+        env=EnvConfig(kind="standin", num_envs=2),
+        torch_threads=None,
+        update_threads=None,
     )
-    assert cfg.torch_threads is None and cfg.update_threads is None
     Learner(cfg, folder)
     assert cfg.update_threads == available_cores() >= 1
     assert cfg.torch_threads == available_cores()  # one worker
@@ -135,6 +140,7 @@ def test_thread_defaults_are_the_cores_and_saved(tmp_path) -> None:
         out=str(tmp_path / "o2"),
         env=EnvConfig(kind="standin", num_envs=2),
         rollout=RolloutConfig(workers=2),
+        torch_threads=None,
     )
     Learner(two, folder)
     assert two.torch_threads == max(1, available_cores() // 2)
