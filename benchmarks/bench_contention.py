@@ -83,35 +83,37 @@ def ppo(threads: str, env: dict[str, str], args: argparse.Namespace) -> float:
 
 
 def vec(threads: str, env: dict[str, str], args: argparse.Namespace) -> float:
-    """Batched env steps/s at N = 16 on pick_place (bench_vec_env's median of its blocks)."""
+    """Batched env steps/s at N = 16 on pick_place (bench_vec_env's median of its blocks);
+    ``threads``: the batch's threads, a number or ``cores`` (its default)."""
     cmd = [sys.executable, "-m", "benchmarks.bench_vec_env", "--tasks", "pick_place"]
-    cmd += ["--ns", "16", "--reps", "3"] + ([] if threads == "auto" else ["--threads", threads])
+    cmd += ["--ns", "16", "--reps", "3"] + ([] if threads == "cores" else ["--threads", threads])
     stdout, _ = _run(cmd, env, 1800)
     row = next(line for line in stdout.splitlines() if line.startswith("pick_place | 16 |"))
     return float(row.split("|")[2].replace(",", ""))
 
 
-def evaluate(threads: str, env: dict[str, str], args: argparse.Namespace) -> float:
-    """Episodes per second of ``evaluate --jobs 2`` (ik, door, 30 N)."""
+def evaluate(jobs: str, env: dict[str, str], args: argparse.Namespace) -> float:
+    """Episodes per second of ``evaluate --jobs JOBS`` (ik, door and bimanual_insert, 30 N)."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [str(Path(sys.executable).with_name("evaluate"))]
         cmd += ["--controller", "ik", "--task", "door", "bimanual_insert", "--force", "30"]
-        cmd += ["--episodes", str(args.episodes), "--jobs", "2", "--no-progress"]
+        cmd += ["--episodes", str(args.episodes), "--jobs", jobs, "--no-progress"]
         cmd += ["--out", str(Path(tmp) / "e")]
         _, wall = _run(cmd, env, 1800)
     return 2 * args.episodes / wall
 
 
 WORKLOADS = {
-    "ppo": (ppo, ("cores/cores/cores", "1/1/cores", "1/1/1"), "env steps/s"),
-    "vec": (vec, ("auto", "1"), "env steps/s"),
-    "evaluate": (evaluate, ("auto",), "episodes/s"),
+    "ppo": (ppo, "threads", ("cores/cores/cores", "1/1/cores", "1/1/1"), "env steps/s"),
+    "vec": (vec, "threads", ("cores", "1"), "env steps/s"),
+    "evaluate": (evaluate, "jobs", ("2",), "episodes/s"),
 }
+"""name → (function(setting, env, args), what the setting is, settings measured, unit)."""
 
 
 def measure(name: str, threads: str, extra: dict[str, str], args) -> tuple[float, float]:
     """(quiet, with one competitor): medians of ``args.reps`` alternating runs."""
-    fn = WORKLOADS[name][0]
+    fn, what = WORKLOADS[name][:2]
     env = {**os.environ, **extra}
     quiet, busy = [], []
     for _ in range(args.reps):
@@ -123,7 +125,7 @@ def measure(name: str, threads: str, extra: dict[str, str], args) -> tuple[float
         finally:
             comp.kill()
             comp.wait()
-        tag = f"{name} threads={threads} {extra or ''}"
+        tag = f"{name} {what}={threads} {extra or ''}"
         print(f"{tag}: quiet {quiet[-1]:.1f}, beside a competitor {busy[-1]:.1f}", flush=True)
     return statistics.median(quiet), statistics.median(busy)
 
@@ -147,14 +149,12 @@ def main(argv: list[str] | None = None) -> int:
     variants = [{}] + [dict([kv]) for kv in args.env]
     rows = []
     for name in args.workloads:
-        for threads in WORKLOADS[name][1]:
+        _, what, settings, unit = WORKLOADS[name]
+        for threads in settings:
             for extra in variants:
                 q, b = measure(name, threads, extra, args)
-                setting = f"threads {threads}" + "".join(f", {k}={v}" for k, v in extra.items())
-                rows.append(
-                    f"| {name} | {setting} | {q:,.1f} | {b:,.1f} | {b / q:.2f} | "
-                    f"{WORKLOADS[name][2]} |"
-                )
+                setting = f"{what} {threads}" + "".join(f", {k}={v}" for k, v in extra.items())
+                rows.append(f"| {name} | {setting} | {q:,.1f} | {b:,.1f} | {b / q:.2f} | {unit} |")
     table = "\n".join(
         [
             "| workload | setting | quiet | 1 competitor | ratio | unit |",

@@ -21,6 +21,8 @@ from typing import Any
 from finetune.config import BACKENDS, ENV_KINDS, FinetuneConfig
 from teleop_data.cli.signals import Interrupted, stop_on_signals
 
+TOP_FLAGS: tuple[str, ...] = ("policy", "out", "steps", "checkpoint_every", "update_threads")
+"""Flags that set the FinetuneConfig field of their own name."""
 FLAG_FIELDS: dict[str, str] = {
     "tasks": "env.tasks",
     "env": "env.kind",
@@ -139,17 +141,14 @@ def resolve_args(
         if not args.policy or not args.out:
             raise ValueError("finetune-ppo needs --policy PATH and --out DIR (or --resume DIR)")
         base = FinetuneConfig(policy=args.policy, out=args.out).to_dict()
-    for flag in ("policy", "out", "steps", "checkpoint_every", "update_threads"):
-        v = getattr(args, flag)
-        if v is not None and not (args.resume and flag in ("policy", "out")):
-            base[flag] = v
-    for flag, dotted in FLAG_FIELDS.items():
-        v = getattr(args, flag)
-        if v is not None:
-            _set(base, dotted, v)
-    flagged = {
-        dotted: flag for flag, dotted in FLAG_FIELDS.items() if getattr(args, flag) is not None
+    fields = {**{f: f for f in TOP_FLAGS}, **FLAG_FIELDS}
+    flagged = {  # config field → the flag that set it
+        dotted: flag
+        for flag, dotted in fields.items()
+        if getattr(args, flag) is not None and not (args.resume and flag in ("policy", "out"))
     }
+    for dotted, flag in flagged.items():
+        _set(base, dotted, getattr(args, flag))
     for item in args.set:
         key, sep, raw = item.partition("=")
         if not sep:

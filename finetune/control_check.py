@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_data.fileio import FileProblem
+from teleop_data.fileio import FileProblem, check_safetensors
 
 WEIGHTS = "model.safetensors"
 EXEMPT: frozenset[str] = frozenset({"log_std"})
@@ -29,12 +29,8 @@ def _load(folder: Path) -> dict[str, np.ndarray]:
     from safetensors.numpy import load_file
 
     path = Path(folder) / WEIGHTS
-    if not path.is_file():
-        raise FileProblem(path, "is missing", "pass a pretrained_model folder")
-    try:
-        return load_file(str(path))
-    except Exception as e:  # a damaged file: one line naming it
-        raise FileProblem(path, f"does not load ({e})", "pass a complete folder") from None
+    check_safetensors(path, "pass a complete pretrained_model folder")  # missing, truncated…
+    return load_file(str(path))
 
 
 def differing_tensors(start: Path, control: Path) -> list[str]:

@@ -166,6 +166,9 @@ def test_a_field_given_by_its_flag_and_by_set_is_refused() -> None:
     args = build_parser().parse_args(base + ["--actor-lr", "0", "--set", "actor.lr=2e-5"])
     with pytest.raises(ValueError, match=r"actor.lr is given twice, by --actor-lr and by --set"):
         config_from_args(args)
+    top = build_parser().parse_args(base + ["--update-threads", "1", "--set", "update_threads=2"])
+    with pytest.raises(ValueError, match=r"update_threads is given twice, by --update-threads"):
+        config_from_args(top)
     ok = build_parser().parse_args(base + ["--actor-lr", "0", "--set", "actor.lr_min=2e-5"])
     cfg, _ = config_from_args(ok)
     assert cfg.actor.lr == 0.0 and cfg.actor.lr_min == 2e-5

@@ -37,4 +37,4 @@ def test_a_changed_or_missing_tensor_is_named(tmp_path, capsys) -> None:
 def test_a_missing_folder_is_a_clear_error(tmp_path, capsys) -> None:
     a = _folder(tmp_path, "a", w=np.zeros(1, np.float32))
     assert main([str(a), str(tmp_path / "nope")]) == 2
-    assert "model.safetensors: is missing" in capsys.readouterr().err
+    assert "model.safetensors: no such file" in capsys.readouterr().err
