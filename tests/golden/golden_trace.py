@@ -25,6 +25,7 @@ import hashlib
 import io
 import json
 import logging
+import zipfile
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -208,10 +209,14 @@ def fixture_arrays(trace: Trace) -> dict[str, np.ndarray]:
 
 
 def write_fixture(path: Path, trace: Trace) -> None:
-    """A compressed ``.npz`` of :func:`fixture_arrays`."""
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **fixture_arrays(trace))
-    path.write_bytes(buf.getvalue())
+    """:func:`fixture_arrays` as a deflated ``.npz`` whose bytes depend only on the arrays (a
+    fixed entry date: a re-recording that moves nothing leaves the file unchanged)."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, a in fixture_arrays(trace).items():
+            entry = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            entry.compress_type = zipfile.ZIP_DEFLATED
+            with z.open(entry, "w") as f:
+                np.lib.format.write_array(f, np.ascontiguousarray(a), allow_pickle=False)
 
 
 def load_fixture(case: Case) -> dict[str, np.ndarray]:
