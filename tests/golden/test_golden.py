@@ -46,6 +46,7 @@ from golden_trace import (
     CASES,
     FIELDS,
     FIXTURES,
+    FLAG_FIELDS,
     MCAP_TICK_COLUMNS,
     Case,
     Trace,
@@ -189,3 +190,28 @@ def test_every_slot_of_the_batched_env_at_n8_follows_the_golden_trace(case, mani
         _check_batched(case, trace, entry, fixture, k)
     first = digests(traces[0].arrays)
     assert all(digests(t.arrays) == first for t in traces[1:])  # slots are independent
+
+
+def test_the_comparison_finds_one_ulp_and_names_the_field_and_tick():
+    """The checks can fail: one ulp at a stored row is named (field, tick); one ulp at a tick
+    between the stored rows changes that field's digest and no other."""
+    case = CASES[0]
+    fixture = load_fixture(case)
+    rows, ticks = fixture["rows"], len(fixture["success"])
+    arrays = {}
+    for k, (dtype, shape, *_rest) in FIELDS.items():
+        if k in FLAG_FIELDS:
+            arrays[k] = fixture[k].copy()
+        else:
+            arrays[k] = np.zeros((ticks, *shape), dtype=dtype)
+            arrays[k][rows] = fixture[k]
+    assert first_difference(fixture, arrays) is None
+    before = digests(arrays)
+    tick = int(rows[7])
+    arrays["qd"][tick, 3] = np.nextafter(arrays["qd"][tick, 3], np.inf)
+    assert first_difference(fixture, arrays).startswith(f"qd at tick {tick}: max |Δ| ")
+    assert first_difference(fixture, arrays, atol=1e-12) is None
+    hidden = int(np.setdiff1d(np.arange(ticks), rows)[0])
+    arrays["tau"][hidden, 0] = np.nextafter(arrays["tau"][hidden, 0], np.inf)
+    after = digests(arrays)
+    assert sorted(k for k in FIELDS if after[k] != before[k]) == ["qd", "tau"]
