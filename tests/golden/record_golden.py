@@ -136,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=gt.FIXTURES, help="fixture folder")
     p.add_argument("--only", nargs="*", default=None, help="case slugs to record (default all)")
     args = p.parse_args(argv)
+    valid = [c.slug for c in gt.CASES]
+    unknown = [s for s in args.only or () if s not in valid]
+    if unknown:
+        p.error(f"--only: unknown case {unknown[0]!r}; valid: {', '.join(valid)}")
     args.out.mkdir(parents=True, exist_ok=True)
     manifest = manifest_head(args.reason)
     old = {}
@@ -148,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                 cases.append(old[f"{case.slug}.npz"])
                 continue
             entry = record_case(case, args.out, Path(tmp))
+            # each case names the change it was recorded for (--only keeps the others')
+            entry["recorded"] = {"commit": manifest["commit"], "reason": args.reason}
             print(f"{case.slug}: {entry['ticks']} ticks, success {entry['success']}", flush=True)
             cases.append(entry)
     manifest["cases"] = cases

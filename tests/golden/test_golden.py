@@ -122,6 +122,9 @@ def test_the_fixtures_cover_every_case_and_stay_small(manifest):
     assert [e["file"] for e in manifest["cases"]] == [f"{c.slug}.npz" for c in CASES]
     assert set(manifest["fields"]) == set(FIELDS)
     assert manifest["reason"] and len(manifest["commit"]) == 40
+    assert all(
+        e["recorded"]["reason"] and len(e["recorded"]["commit"]) == 40 for e in manifest["cases"]
+    )
     sizes = [(FIXTURES / f).stat().st_size for f in files]
     assert max(sizes) <= 200 * 1024 and sum(sizes) <= 2 * 1024 * 1024, sizes
 
