@@ -13,8 +13,9 @@ Each case of :data:`golden_trace.CASES` (3 tasks × ``ik``, ``ik_dob``, ``policy
   controllers stepped per slot outside the env (:mod:`golden_batched`). The batched env runs
   ``ik``, ``ik_dob`` and the policy that way today; it has no controller of its own.
 
-What the batched env reproduces today (measured on all 18 cases at N = 1; N = 8 slots are bit
-for bit the N = 1 run, with 2 physics threads):
+What the batched env reproduces today (measured on all 18 cases at N = 1 with 1 physics thread
+and at N = 8 with 2, where the 8 slots are bit for bit one another; these tests, with the slow
+ones, pass on all of them):
 
 - ``ik_dob`` and the policy: joint state, torques and commands bit for bit, every tick.
 - ``ik``: the same up to the tick the clutch engages (ticks 18–21), then apart by < 1e-10
