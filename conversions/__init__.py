@@ -6,7 +6,9 @@
 - :mod:`conversions.features`: the dataset's LeRobot features and task strings.
 - :mod:`conversions.dataset`: ``convert-sessions`` (temporary root, finalize, append,
   provenance).
-- :mod:`conversions.kinematics`, :mod:`conversions.rerun_view`: ``inspect-episode``.
+- :mod:`conversions.rerun_view`: ``inspect-episode`` (the episode's sources; the body poses and
+  the Rerun logging are the core's :mod:`teleop_data.kinematics` and
+  :mod:`teleop_data.episode_view`).
 
 Only :mod:`teleop_data` is shared with the recorder; nothing here imports ``recorders``.
 See docs/conversion.md.

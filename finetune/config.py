@@ -120,7 +120,7 @@ class RolloutConfig:
     """Base seed: slot k's first episode uses seed + k; action noise per iteration from it."""
     overlap_bc: bool = False
     """Step the frozen BC policy in a helper thread while the env steps (same values, tested;
-    whether it is faster on a given machine is measured with ``python -m finetune.bench
+    whether it is faster on a given machine is measured with ``python -m benchmarks.bench_ppo
     --overlap-bc``, docs/benchmarks.md)."""
 
     def __post_init__(self) -> None:

@@ -37,7 +37,12 @@ from teleop_data.schemas import (
 )
 from teleop_data.schemas.tick import CONTROL_TICK, TickSchema
 from teleop_data.schemas.tick import message_class as tick_message_class
-from teleop_data.transforms import yup_to_zup_position, yup_to_zup_quat
+from teleop_data.transforms import (
+    quat_left_matrix,
+    quat_to_mat,
+    yup_to_zup_position,
+    yup_to_zup_quat,
+)
 
 EVENT_TYPES: dict[str, int] = {
     "start": v1.EpisodeEvent.START,
@@ -79,26 +84,6 @@ def _vec(msg, v: Sequence[float]) -> None:
 
 def _quat(msg, wxyz: Sequence[float]) -> None:
     msg.w, msg.x, msg.y, msg.z = float(wxyz[0]), float(wxyz[1]), float(wxyz[2]), float(wxyz[3])
-
-
-def left_mul_matrix(q: np.ndarray, conj: bool = False) -> np.ndarray:
-    """4×4 L with ``q ⊗ p == L @ p`` (wxyz); ``conj`` uses q's conjugate."""
-    w, x, y, z = (float(v) for v in q)
-    if conj:
-        x, y, z = -x, -y, -z
-    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
-
-
-def quat_matrix(q: np.ndarray) -> np.ndarray:
-    """3×3 rotation matrix of a unit wxyz quaternion."""
-    w, x, y, z = (float(v) for v in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def timestamp_field(field_number: int, t_ns: int) -> bytes:
@@ -556,7 +541,7 @@ class TickEncoder:
         """World position (3,) and rotation matrix (3, 3) of the torso."""
         a = self._offsets["body_pos"][0] + 3 * self._torso
         b = self._offsets["body_quat"][0] + 4 * self._torso
-        return vec[a : a + 3], quat_matrix(vec[b : b + 4])
+        return vec[a : a + 3], quat_to_mat(vec[b : b + 4])
 
     def _tf(
         self,
@@ -575,7 +560,7 @@ class TickEncoder:
         rel_pos[:n] = pos
         rel_quat[:n] = quat
         rel_pos[under] = (pos[under] - tp) @ rt  # Rᵀ(p − p_torso), row-wise
-        rel_quat[under] = quat[under] @ left_mul_matrix(tq, conj=True).T
+        rel_quat[under] = quat[under] @ quat_left_matrix(tq, conj=True).T
         rel_pos[n:] = hand_pos
         rel_quat[n:] = hand_quat
         return self.tf.encode(t_ns, rel_pos, rel_quat)
@@ -711,7 +696,7 @@ def _add_primitive(ent: SceneEntity, g: dict) -> None:
         color(prim.color)
         ent.cylinders.append(prim)
         if typ == GEOM_CAPSULE:
-            axis = quat_matrix(quat)[:, 2] * size[1]
+            axis = quat_to_mat(quat)[:, 2] * size[1]
             for end in (pos + axis, pos - axis):
                 s = SpherePrimitive()
                 pose(end, s.pose)

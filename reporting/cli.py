@@ -119,7 +119,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     from teleop_data.fileio import FileProblem
-    from teleop_data.report import ReportError
+    from reporting.tables import ReportError
 
     args = build_parser().parse_args(argv)
     try:
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _tables(args: argparse.Namespace) -> int:
-    from teleop_data.report import build_report, insert_block, load_cells, markers
+    from reporting.tables import build_report, insert_block, load_cells, markers
 
     res = load_cells(args.inputs).select(args.controllers)
     text = build_report(res, args.baseline, args.under_force, args.heading_level)
@@ -156,7 +156,7 @@ def _tables(args: argparse.Namespace) -> int:
 
 def _figures(args: argparse.Namespace) -> int:
     from reporting.figures import force_sweep_figure
-    from teleop_data.report import load_cells
+    from reporting.tables import load_cells
 
     res = load_cells(args.inputs).select(args.controllers)
     for key, name in (("success", "success"), ("tracking_error_cm", "tracking")):

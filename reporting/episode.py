@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from conversions.kinematics import BodyPoses
-from conversions.rerun_view import EpisodeView, log_view, tracking_cm
+from teleop_data.episode_view import EpisodeView, log_view, tracking_cm
+from teleop_data.kinematics import BodyPoses
 
 SIDE_BY_SIDE_M = 1.6
 """Lateral spacing (m, along world −y) of the robots in the side-by-side recording."""

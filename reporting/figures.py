@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_data.report import Results, pooled
+from reporting.tables import Results, pooled
 
 DPI = 120
 SWEEP_METRICS: dict[str, tuple[str, float]] = {

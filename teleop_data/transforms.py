@@ -1,9 +1,16 @@
-"""Rigid-body helpers on plain numpy arrays.
+"""Rigid-body helpers on plain numpy arrays: the one home of the project's quaternion and
+rotation maths.
 
 Conventions (docs/design.md § Contract): positions in metres, quaternions scalar-first ``wxyz``
 as in MuJoCo.
 Conversions to other conventions (Rerun ``xyzw``, WebXR y-up) happen once, at the boundary, and
 the y-up → z-up one lives here.
+
+The Hamilton product is written once, in :func:`hamilton`; it runs on Python floats
+(:func:`quat_mul`, :func:`quat_mul_floats`), elementwise on arrays over a leading batch axis
+(:func:`quat_mul_batch`) and compiled (``teleop_data.vector.kernels`` jits the same function),
+so every form gives the same doubles. The batched section at the end holds the rotations over a
+leading axis as MuJoCo's ``mju_quat2Mat`` / ``mju_mat2Quat`` compute them one at a time.
 """
 
 from __future__ import annotations
@@ -42,6 +49,19 @@ def quat_normalize(q: Array) -> Array:
     return q / n
 
 
+def hamilton(aw, ax, ay, az, bw, bx, by, bz):
+    """The Hamilton product ``a ⊗ b`` of two wxyz quaternions given component by component:
+    its four components (w, x, y, z), each summed left to right. The one written form of the
+    product: the components may be floats or arrays (elementwise, broadcast), and
+    ``teleop_data.vector.kernels`` compiles this very function, so all give the same doubles."""
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
 def quat_mul(a: Array, b: Array) -> Array:
     """Hamilton product ``a ⊗ b`` of two wxyz quaternions, shape (4,)."""
     # Python floats: indexing a small ndarray element by element is several times slower.
@@ -55,12 +75,7 @@ def quat_mul_floats(a: Sequence[float], b: Sequence[float]) -> list[float]:
     (for chains of products that build one array at the end)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return [
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ]
+    return [*hamilton(aw, ax, ay, az, bw, bx, by, bz)]
 
 
 def quat_conj(q: Array) -> Array:
@@ -70,7 +85,7 @@ def quat_conj(q: Array) -> Array:
 
 def quat_to_mat(q: Array) -> Array:
     """3×3 rotation matrix of a unit wxyz quaternion."""
-    w, x, y, z = q
+    w, x, y, z = (float(v) for v in q)  # Python floats: the same doubles, without numpy scalars
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -78,6 +93,15 @@ def quat_to_mat(q: Array) -> Array:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def quat_left_matrix(q: Array, conj: bool = False) -> Array:
+    """4×4 L with ``q ⊗ p == L @ p`` (wxyz): the product in matrix form, for many ``p`` under
+    one ``q`` (rows ``P @ L.T``); ``conj`` uses q's conjugate."""
+    w, x, y, z = (float(v) for v in q)
+    if conj:
+        x, y, z = -x, -y, -z
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
 
 def mat_to_quat(m: Array) -> Array:
@@ -260,6 +284,105 @@ def xyzw_from_wxyz(q: Array) -> Array:
     return np.array([q[1], q[2], q[3], q[0]])
 
 
+def xyzw_batch(q_wxyz: Array) -> Array:
+    """:func:`xyzw_from_wxyz` over a leading batch axis: (..., 4) wxyz → (..., 4) xyzw."""
+    q = np.asarray(q_wxyz, dtype=float)
+    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
 def wxyz_from_xyzw(q: Array) -> Array:
     """Reorder an xyzw quaternion into wxyz (MuJoCo)."""
     return np.array([q[3], q[0], q[1], q[2]])
+
+
+# ----------------------------------------------------------------------------- batched
+def quat2mat_batch(q: np.ndarray) -> np.ndarray:
+    """(..., 4) wxyz unit quaternions → (..., 3, 3) rotation matrices."""
+    w, x, y, z = (q[..., i] for i in range(4))
+    q00, q01, q02, q03 = w * w, w * x, w * y, w * z
+    q11, q12, q13 = x * x, x * y, x * z
+    q22, q23, q33 = y * y, y * z, z * z
+    out = np.empty((*q.shape[:-1], 3, 3))
+    out[..., 0, 0] = q00 + q11 - q22 - q33
+    out[..., 1, 1] = q00 - q11 + q22 - q33
+    out[..., 2, 2] = q00 - q11 - q22 + q33
+    out[..., 0, 1] = 2 * (q12 - q03)
+    out[..., 0, 2] = 2 * (q13 + q02)
+    out[..., 1, 0] = 2 * (q12 + q03)
+    out[..., 1, 2] = 2 * (q23 - q01)
+    out[..., 2, 0] = 2 * (q13 - q02)
+    out[..., 2, 1] = 2 * (q23 + q01)
+    ident = (w == 1.0) & (x == 0.0) & (y == 0.0) & (z == 0.0)
+    if ident.any():
+        out[ident] = np.eye(3)
+    return out
+
+
+def mat2quat_batch(m: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices → (..., 4) unit wxyz quaternions (largest-component
+    branch, then normalised, as ``mju_mat2Quat``)."""
+    a = m.reshape(*m.shape[:-2], 9)
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = (a[..., i] for i in range(9))
+    q = np.empty((*m.shape[:-2], 4))
+    tr = m0 + m4 + m8
+    b0 = tr > 0
+    if b0.all():  # the common case: no branch to select (same arithmetic as below)
+        s0 = 0.5 * np.sqrt(1 + tr)
+        q[..., 0] = s0
+        q[..., 1] = 0.25 * (m7 - m5) / s0
+        q[..., 2] = 0.25 * (m2 - m6) / s0
+        q[..., 3] = 0.25 * (m3 - m1) / s0
+    else:
+        _branches(q, b0, tr, (m0, m1, m2, m3, m4, m5, m6, m7, m8))
+    n = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)
+    return q / n[..., None]
+
+
+def _branches(q: np.ndarray, b0: np.ndarray, tr: np.ndarray, mm: tuple) -> None:
+    """mat2quat's four branches (the largest quaternion component first), into ``q``."""
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = mm
+    b1 = ~b0 & (m0 > m4) & (m0 > m8)
+    b2 = ~b0 & ~b1 & (m4 > m8)
+    b3 = ~b0 & ~b1 & ~b2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s0 = 0.5 * np.sqrt(1 + tr)
+        s1 = 0.5 * np.sqrt(1 + m0 - m4 - m8)
+        s2 = 0.5 * np.sqrt(1 - m0 + m4 - m8)
+        s3 = 0.5 * np.sqrt(1 - m0 - m4 + m8)
+        cand = (
+            (s0, 0.25 * (m7 - m5) / s0, 0.25 * (m2 - m6) / s0, 0.25 * (m3 - m1) / s0),
+            (0.25 * (m7 - m5) / s1, s1, 0.25 * (m1 + m3) / s1, 0.25 * (m2 + m6) / s1),
+            (0.25 * (m2 - m6) / s2, 0.25 * (m1 + m3) / s2, s2, 0.25 * (m5 + m7) / s2),
+            (0.25 * (m3 - m1) / s3, 0.25 * (m2 + m6) / s3, 0.25 * (m5 + m7) / s3, s3),
+        )
+    for i in range(4):
+        q[..., i] = np.select([b0, b1, b2, b3], [c[i] for c in cand])
+
+
+def quat_mul_batch(a: Array, b: Array) -> Array:
+    """Hamilton products ``a ⊗ b`` of (..., 4) float wxyz quaternions (broadcast): the one
+    batched product (the batched env's operators, ``teleop_data.kinematics``), :func:`hamilton`
+    elementwise, so bit-identical to :func:`quat_mul` row by row."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    parts = hamilton(*(a[..., i] for i in range(4)), *(b[..., i] for i in range(4)))
+    return np.stack(parts, axis=-1)
+
+
+def quat_rotate_batch(q: Array, v: Array) -> Array:
+    """Rotate vectors ``v`` (…, 3) by unit wxyz quaternions ``q`` (…, 4)."""
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def norm_batch(v: np.ndarray) -> np.ndarray:
+    """(..., d) → (...,) Euclidean norms, summed in index order as ``np.linalg.norm`` of one
+    small vector sums them (so bit-identical to it row by row; tested)."""
+    sq = v[..., 0] * v[..., 0]
+    for i in range(1, v.shape[-1]):
+        sq = sq + v[..., i] * v[..., i]
+    return np.sqrt(sq)

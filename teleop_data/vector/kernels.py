@@ -31,7 +31,7 @@ import functools
 import numpy as np
 from numba import njit
 
-from teleop_data.transforms import _QUAT_ZUP_FROM_YUP, R_ZUP_FROM_YUP
+from teleop_data.transforms import _QUAT_ZUP_FROM_YUP, R_ZUP_FROM_YUP, hamilton
 
 _jit = functools.partial(njit, cache=True, error_model="numpy")
 """Compiled once per signature, cached on disk; IEEE division (x / 0 is ±inf or NaN, as numpy's,
@@ -49,14 +49,8 @@ TREMOR_F, TREMOR_A, TREMOR_PHASE, AMP_RAD, TRIGGER = range(13, 18)
 N_COLS = 18
 
 
-@_jit(inline="always")
-def _quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
-    """``spatial.quat_mul`` of one pair: its signed terms summed left to right."""
-    w = ((a0 * b0 + -(a1 * b1)) + -(a2 * b2)) + -(a3 * b3)
-    x = ((a0 * b1 + a1 * b0) + a2 * b3) + -(a3 * b2)
-    y = ((a0 * b2 + -(a1 * b3)) + a2 * b0) + a3 * b1
-    z = ((a0 * b3 + a1 * b2) + -(a2 * b1)) + a3 * b0
-    return w, x, y, z
+_quat_mul = _jit(inline="always")(hamilton)
+"""``transforms.hamilton`` compiled: the product of one pair, its terms summed left to right."""
 
 
 @_jit(inline="always")
@@ -226,7 +220,7 @@ def _mat2quat_rows(m, out):
 
 
 def quat2mat(q: np.ndarray) -> np.ndarray:
-    """:func:`teleop_data.vector.spatial.quat2mat` compiled: (..., 4) wxyz unit quaternions →
+    """:func:`teleop_data.transforms.quat2mat_batch` compiled: (..., 4) wxyz unit quaternions →
     (..., 3, 3) rotation matrices, the same bits."""
     flat = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 4)
     out = np.empty((flat.shape[0], 3, 3))
@@ -235,7 +229,7 @@ def quat2mat(q: np.ndarray) -> np.ndarray:
 
 
 def mat2quat(m: np.ndarray) -> np.ndarray:
-    """:func:`teleop_data.vector.spatial.mat2quat` compiled: (..., 3, 3) rotation matrices →
+    """:func:`teleop_data.transforms.mat2quat_batch` compiled: (..., 3, 3) rotation matrices →
     (..., 4) unit wxyz quaternions, the same bits (every branch)."""
     flat = np.ascontiguousarray(m, dtype=np.float64).reshape(-1, 3, 3)
     out = np.empty((flat.shape[0], 4))

@@ -28,9 +28,8 @@ import numpy as np
 from teleop_data.loop import EVENT_BUTTONS
 from teleop_data.operators.base import HISTORY_LEN, ScriptedOperator
 from teleop_data.sim import SceneState
-from teleop_data.transforms import R_ZUP_FROM_YUP
+from teleop_data.transforms import R_ZUP_FROM_YUP, norm_batch, quat_mul_batch
 from teleop_data.vector.kernels import N_COLS, append_rows, emit_rows, frame_round
-from teleop_data.vector.spatial import norm, quat_mul
 
 BOUND_FIELDS: tuple[tuple[str, tuple[int, ...], type], ...] = (
     ("ctrl_pos", (2, 3), float),
@@ -72,7 +71,7 @@ def correct(
     """
     g, d, lim = gain[:, None, None], dt[:, None, None], limit[:, None]
     new = correction + g * (planned - seen) * d
-    n = norm(new)  # (M, 2)
+    n = norm_batch(new)  # (M, 2)
     over = n > lim
     if over.any():
         new = np.where(over[..., None], new * (lim / np.where(over, n, 1.0))[..., None], new)
@@ -126,11 +125,11 @@ def drive_rows(s: DriveState, rows: np.ndarray, dest: DriveState) -> None:
         dp = want[gm, ga] - s.sent_pos[gm, ga]
         sq = s.sent_quat[gm, ga]
         conj = np.concatenate([sq[:, :1], -sq[:, 1:]], axis=1)
-        dq = quat_mul(s.plan_quat[gm, ga], conj)
+        dq = quat_mul_batch(s.plan_quat[gm, ga], conj)
         # Rᵀ is a signed permutation: these products are exact, as Rᵀ @ v is per operator.
         dest.ctrl_pos[gk, ga] = s.ctrl_pos[gm, ga] + dp @ R_ZUP_FROM_YUP
         dq_xr = np.concatenate([dq[:, :1], dq[:, 1:] @ R_ZUP_FROM_YUP], axis=1)
-        dest.ctrl_quat[gk, ga] = _normalized(quat_mul(dq_xr, s.ctrl_quat[gm, ga]))
+        dest.ctrl_quat[gk, ga] = _normalized(quat_mul_batch(dq_xr, s.ctrl_quat[gm, ga]))
     dest.sent_pos[k, arm] = want[m, arm]
     dest.sent_quat[k, arm] = s.plan_quat[m, arm]
 
@@ -138,7 +137,7 @@ def drive_rows(s: DriveState, rows: np.ndarray, dest: DriveState) -> None:
 def _normalized(q: np.ndarray) -> np.ndarray:
     """(K, 4) rows divided by their norms, as ``transforms.quat_normalize`` (which raises
     ValueError for a zero or non-finite one) does one row."""
-    n = norm(q)
+    n = norm_batch(q)
     bad = ~np.isfinite(n) | (n < 1e-12)
     if bad.any():
         raise ValueError(f"cannot normalise quaternion {q[bad][0]!r}: norm {n[bad][0]}")
@@ -163,7 +162,7 @@ def emit(
     hx, hy, hz = half[..., 0], half[..., 1], half[..., 2]
     n = np.sqrt(1.0 + hx * hx + hy * hy + hz * hz)
     rot = np.stack([1.0 / n, hx / n, hy / n, hz / n], axis=-1)
-    return ctrl_pos + trem, quat_mul(rot, ctrl_quat)
+    return ctrl_pos + trem, quat_mul_batch(rot, ctrl_quat)
 
 
 @dataclass

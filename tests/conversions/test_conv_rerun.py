@@ -107,7 +107,8 @@ def test_collision_primitives_instead_of_meshes(session, tmp_path: Path) -> None
 
 
 def test_tracking_is_plotted_only_while_the_arm_is_engaged(session, recording) -> None:
-    from conversions.rerun_view import tracking_cm, view_from_mcap
+    from conversions.rerun_view import view_from_mcap
+    from teleop_data.episode_view import tracking_cm
 
     view = view_from_mcap(session.files[0])
     engaged = recording.ticks.engaged

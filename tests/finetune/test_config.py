@@ -149,7 +149,7 @@ def test_thread_counts_default_to_one_none_is_the_cores_and_saved(tmp_path) -> N
 def test_bench_threads_option() -> None:
     import argparse
 
-    from finetune.bench import threads_arg
+    from benchmarks.bench_ppo import threads_arg
 
     assert threads_arg("1/2") == (1, 2)
     assert threads_arg("auto") == (None, None)

@@ -61,7 +61,7 @@ def test_figures_written(results_dir: Path, tmp_path: Path) -> None:
 
 def test_sweep_series_numbers(results_dir: Path) -> None:
     from reporting.figures import sweep_series
-    from teleop_data.report import load_cells
+    from reporting.tables import load_cells
 
     f, m, lo, hi = sweep_series(load_cells([results_dir]), "ik_dob", "door", "tracking_error_cm")
     np.testing.assert_array_equal(f, [0.0, 20.0, 40.0])

@@ -1,4 +1,4 @@
-"""Tests for the comparison report (teleop_data.report): pooled statistics, paired differences,
+"""Tests for the comparison report (reporting.tables): pooled statistics, paired differences,
 byte-identical regeneration, marker blocks. Synthetic JSON only: no simulation."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from report_helpers import result as _result
 
 from teleop_data.metrics import mean_ci95, wilson_interval
-from teleop_data.report import (
+from reporting.tables import (
     ReportError,
     build_report,
     insert_block,

@@ -9,7 +9,8 @@ import pytest
 
 from teleop_data.operators import make_operator
 from teleop_data.operators.base import HISTORY_LEN
-from teleop_data.vector import kernels, spatial
+from teleop_data import transforms
+from teleop_data.vector import kernels
 from teleop_data.vector.operators import (
     _KERNEL_COLS,
     DriveState,
@@ -210,16 +211,16 @@ def _rotations(rng: np.random.Generator, m: int) -> np.ndarray:
 def test_compiled_rotations_match_the_numpy_ones():
     rng = np.random.default_rng(8)
     q = _rotations(rng, 800).reshape(400, 2, 4)
-    mats = spatial.quat2mat(q)
+    mats = transforms.quat2mat_batch(q)
     np.testing.assert_array_equal(kernels.quat2mat(q), mats)
-    np.testing.assert_array_equal(kernels.mat2quat(mats), spatial.mat2quat(mats))
+    np.testing.assert_array_equal(kernels.mat2quat(mats), transforms.mat2quat_batch(mats))
     tr = np.trace(mats, axis1=-2, axis2=-1).ravel()
     m = mats.reshape(-1, 3, 3)
     diag = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
     branch = np.where(tr > 0, 0, 1 + np.argmax(diag, axis=1))
     assert np.bincount(branch, minlength=4).min() > 20  # every branch exercised
     pos = (tr > 0).reshape(400, 2).all(axis=1)
-    np.testing.assert_array_equal(kernels.mat2quat(mats[pos]), spatial.mat2quat(mats[pos]))
+    np.testing.assert_array_equal(kernels.mat2quat(mats[pos]), transforms.mat2quat_batch(mats[pos]))
 
 
 def test_clutch_mapping_is_robot_frame_of_the_engaged_arms():

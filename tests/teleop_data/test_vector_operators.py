@@ -11,7 +11,9 @@ from teleop_data.operators.base import _uniform
 from teleop_data.robot import CONTROL_DT
 from teleop_data.sim import SceneState, TeleopSim
 from teleop_data.tasks import ObjectView
+from teleop_data.transforms import norm_batch as norm
 from teleop_data.transforms import quat_mul as quat_mul_one
+from teleop_data.transforms import quat_mul_batch as quat_mul
 from teleop_data.vector.operators import (
     BOUND_FIELDS,
     DriveState,
@@ -20,7 +22,6 @@ from teleop_data.vector.operators import (
     drive,
     drive_rows,
 )
-from teleop_data.vector.spatial import norm, quat_mul
 from teleop_data.vr_input import ButtonEdges
 
 

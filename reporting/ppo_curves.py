@@ -1,8 +1,8 @@
 """Learning curves of a fine-tuning run to PNG, from its ``train_log.jsonl``.
 
-    uv run python -m finetune.plot outputs/ppo                # → outputs/ppo/learning_curves.png
-    uv run python -m finetune.plot outputs/ppo/train_log.jsonl --out curves.png
-    uv run python -m finetune.plot A=outputs/ppo_a B=outputs/ppo_b --out compare.png  # compared
+    uv run python -m reporting.ppo_curves outputs/ppo                # → outputs/ppo/learning_curves.png
+    uv run python -m reporting.ppo_curves outputs/ppo/train_log.jsonl --out curves.png
+    uv run python -m reporting.ppo_curves A=outputs/ppo_a B=outputs/ppo_b --out compare.png  # compared
 
 Panels over environment steps: reward (total and each weighted term), tracking error (mm) and
 success rate, the curriculum's α (mean and 10–90 % band), KL / approx-KL / clip fraction, the
@@ -10,7 +10,9 @@ critic's explained variance, and throughput (steps/s with rollout and update tim
 several runs (``LABEL=PATH`` or PATH, labelled by its folder), one line per run on four panels:
 total reward, tracking error, success rate and mean α, each smoothed over ``--smooth``
 iterations.
-Uses matplotlib (a dependency of the project).
+The reward terms are the log's own ``reward_weighted/<term>`` keys, in the order the run wrote
+them (``finetune`` writes its ``rewards.TERMS`` in order), so this reads the log alone and
+imports nothing from ``finetune``. Uses matplotlib (a dependency of the project), headless.
 """
 
 from __future__ import annotations
@@ -21,7 +23,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from finetune.rewards import TERMS
+from reporting.figures import _pyplot
+
+WEIGHTED = "reward_weighted/"
+"""Key prefix of a reward term's weighted mean in a log record."""
 
 
 def read_log(path: Path) -> list[dict[str, Any]]:
@@ -42,16 +47,15 @@ def _col(recs: list[dict[str, Any]], key: str, scale: float = 1.0) -> list[float
     return [nan if r.get(key) is None else float(r[key]) * scale for r in recs]
 
 
-def _pyplot() -> Any:
-    """matplotlib's pyplot on the file-only Agg backend (ImportError saying how to install)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as e:
-        raise ImportError("finetune.plot needs matplotlib: uv sync") from e
-    return plt
+def reward_terms(recs: list[dict[str, Any]]) -> list[str]:
+    """The reward terms the log records hold (``reward_weighted/<term>`` keys), in the order
+    they first appear."""
+    seen: dict[str, None] = {}
+    for r in recs:
+        for key in r:
+            if key.startswith(WEIGHTED):
+                seen.setdefault(key.removeprefix(WEIGHTED), None)
+    return list(seen)
 
 
 def plot(recs: list[dict[str, Any]], out: Path) -> Path:
@@ -61,8 +65,8 @@ def plot(recs: list[dict[str, Any]], out: Path) -> Path:
     fig, ax = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
     a = ax[0, 0]
     a.plot(x, _col(recs, "reward_mean"), "k", lw=2, label="total")
-    for k in TERMS:
-        a.plot(x, _col(recs, f"reward_weighted/{k}"), lw=1, label=k)
+    for k in reward_terms(recs):
+        a.plot(x, _col(recs, f"{WEIGHTED}{k}"), lw=1, label=k)
     a.set_ylabel("reward per tick")
     a.legend(fontsize=7)
     a = ax[0, 1]
@@ -170,7 +174,7 @@ def _labelled(items: list[str]) -> dict[str, Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m finetune.plot", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m reporting.ppo_curves", description=__doc__)
     p.add_argument(
         "log",
         nargs="+",
@@ -191,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             runs = {k: read_log(v) for k, v in _labelled(args.log).items()}
             out = plot_compare(runs, args.out, args.smooth)
     except (ValueError, ImportError, FileNotFoundError) as e:
-        print(f"finetune.plot: {e}", file=sys.stderr)
+        print(f"reporting.ppo_curves: {e}", file=sys.stderr)
         return 2
     print(out)
     return 0

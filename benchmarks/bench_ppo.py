@@ -1,7 +1,7 @@
 """Throughput of fine-tuning: end-to-end env steps/s (rollout + update) and what the update's
 epochs, minibatches and sequence length cost.
 
-    uv run python -m finetune.bench --sizes default small --num-envs 16 --steps-per-env 64 \\
+    uv run python -m benchmarks.bench_ppo --sizes default small --num-envs 16 --steps-per-env 64 \\
         --iterations 3
 
 Policies are untrained ``teleop_lstm`` folders of the default and the small size (random
@@ -245,7 +245,7 @@ def kl_moved(learner: Any, batch: Any, old_log_std: torch.Tensor) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m finetune.bench",
+        prog="python -m benchmarks.bench_ppo",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

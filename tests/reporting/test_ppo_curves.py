@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from finetune.plot import main, smooth
+from reporting.ppo_curves import main, reward_terms, smooth
 from finetune.rewards import TERMS
 
 
@@ -35,6 +35,7 @@ def test_plot_writes_a_png(tmp_path) -> None:
         }
         r.update({f"reward_weighted/{k}": -0.1 for k in TERMS})
         recs.append(r)
+    assert reward_terms(recs) == list(TERMS)  # the log's own order: finetune writes TERMS
     log = tmp_path / "train_log.jsonl"
     log.write_text("".join(json.dumps(r) + "\n" for r in recs) + '{"cut by a ki')
     assert main([str(tmp_path)]) == 0

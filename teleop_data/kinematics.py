@@ -7,7 +7,9 @@
   recorded one) and runs forward kinematics from ``observation.state`` (joint positions), the
   gripper commands and ``observation.environment_state`` (object poses, door angle).
 
-Quaternions are MuJoCo wxyz here; the viewer converts them to Rerun's xyzw when it logs.
+Quaternions are MuJoCo wxyz here; the viewer (:mod:`teleop_data.episode_view`) converts them
+to Rerun's xyzw when it logs. Shared by ``inspect-episode`` (``conversions``) and ``report
+episode`` (``reporting``), so it lives in the core.
 """
 
 from __future__ import annotations
@@ -17,37 +19,23 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from teleop_data.robot import GRIPPER_OPEN_M
 from teleop_data.schemas import FRAME_TORSO, FRAME_WORLD
-from teleop_data.vector.spatial import quat_mul
+from teleop_data.sim import TeleopSim
+from teleop_data.transforms import quat_mul_batch, quat_rotate_batch
 
 
-# ----------------------------------------------------------------------------- batch math
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v`` (…, 3) by unit wxyz quaternions ``q`` (…, 4)."""
-    q = np.asarray(q, dtype=float)
-    v = np.asarray(v, dtype=float)
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
-def xyzw(q_wxyz: np.ndarray) -> np.ndarray:
-    """MuJoCo wxyz → Rerun xyzw (the one conversion at the viewer boundary)."""
-    q = np.asarray(q_wxyz, dtype=float)
-    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
-
-
+# ----------------------------------------------------------------------------- frames
 def to_world(
     torso_pos: np.ndarray, torso_quat: np.ndarray, pos: np.ndarray, quat: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Torso-frame positions (…, 3) and quaternions (…, 4) → world frame."""
-    p = torso_pos + quat_rotate(torso_quat, pos)
+    p = torso_pos + quat_rotate_batch(torso_quat, pos)
     if quat is None:
         return p, None
     quat = np.asarray(quat, dtype=float)
     torso = np.broadcast_to(np.asarray(torso_quat, dtype=float), quat.shape)
-    return p, quat_mul(torso, quat)
+    return p, quat_mul_batch(torso, quat)
 
 
 # ----------------------------------------------------------------------------- poses
@@ -90,8 +78,6 @@ class SceneKinematics:
     """Forward kinematics of a task scene with the visual meshes, for dataset episodes."""
 
     def __init__(self, task: str, seed: int | None) -> None:
-        from teleop_data.sim import TeleopSim
-
         self.sim = TeleopSim(task, visual=True)
         self.layout = self.sim.reset(np.random.default_rng(seed if seed is not None else 0))
         m = self.sim.model
@@ -118,8 +104,6 @@ class SceneKinematics:
         """Body world poses for each frame from ``observation.state`` (n, 28), gripper commands
         (n, 2) and ``observation.environment_state`` (n, 16); and the palm sites' world
         positions (n, 2, 3)."""
-        from teleop_data.robot import GRIPPER_OPEN_M
-
         m, d, ix = self.model, self.data, self.sim.index
         n = len(state)
         nb = m.nbody - 1
