@@ -6,7 +6,7 @@ epochs, minibatches and sequence length cost.
 
 Policies are untrained ``teleop_lstm`` folders of the default and the small size (random
 weights, plausible statistics) written to a temporary folder; the env is the one ``--env``
-picks (``auto``: the batched env when importable). Reports medians over the iterations after the
+picks (``auto`` and ``vector``: the batched env). Reports medians over the iterations after the
 first (warm-up), as a Markdown table on stdout and JSON with ``--json``.
 """
 
@@ -23,7 +23,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from finetune.config import ActorConfig, EnvConfig, FinetuneConfig, PPOConfig, RolloutConfig
+from finetune.config import (
+    ENV_KINDS,
+    ActorConfig,
+    EnvConfig,
+    FinetuneConfig,
+    PPOConfig,
+    RolloutConfig,
+)
 from finetune.envs import resolve_env_kind
 
 SIZES: dict[str, dict[str, Any]] = {
@@ -250,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--sizes", nargs="+", default=["default", "small"], choices=list(SIZES))
-    p.add_argument("--env", default="auto", choices=["auto", "vector", "standin"])
+    p.add_argument("--env", default="auto", choices=list(ENV_KINDS))
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--steps-per-env", type=int, default=64)
     p.add_argument("--iterations", type=int, default=3)

@@ -51,7 +51,6 @@ class InspectConfig:
             raise ValueError(f"InspectConfig.save must end in .rrd, got {self.save}")
 
 
-
 # ----------------------------------------------------------------------------- sources
 def _visual_model(task: str):
     from teleop_data.sim import TeleopSim

@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--env",
         choices=ENV_KINDS,
-        help="auto: the batched env if importable, else the stand-in (default auto)",
+        help="auto or vector: the batched env (default auto)",
     )
     p.add_argument("--num-envs", type=int, help="environment slots in all (default 16)")
     p.add_argument("--workers", type=int, help="rollout workers (default 1: in-process)")

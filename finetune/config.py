@@ -16,7 +16,7 @@ from typing import Any
 
 from teleop_data.contract import TASKS
 
-ENV_KINDS: tuple[str, ...] = ("auto", "vector", "standin")
+ENV_KINDS: tuple[str, ...] = ("auto", "vector")
 BACKENDS: tuple[str, ...] = ("process", "ray")
 ACTOR_INITS: tuple[str, ...] = ("bc", "scratch")
 ACTOR_TRAINABLE: tuple[str, ...] = ("all", "head", "last_layer")
@@ -76,15 +76,14 @@ class EnvConfig:
     """Which batched environment collects experience, and how many slots."""
 
     kind: str = "auto"
-    """``auto`` (``teleop_data.vec_env.G1TeleopVecEnv`` if importable, else ``standin``),
-    ``vector`` (the batched env, required) or ``standin`` (the adapter over G1TeleopEnv)."""
+    """``auto`` or ``vector``: both ``teleop_data.vec_env.G1TeleopVecEnv``, the batched env
+    (``auto`` kept for saved configs)."""
     tasks: tuple[str, ...] = TASKS
     """Tasks of the slots: slot k runs ``tasks[k % len(tasks)]`` (``"all"`` = every task)."""
     num_envs: int = 16
     """Environment slots in all (split evenly over the rollout workers)."""
     randomization: bool = True
-    """Domain randomisation as the batched env's ``RandomizationConfig`` default-on ranges
-    (the stand-in env has none and ignores it, saying so once)."""
+    """Domain randomisation as the batched env's ``RandomizationConfig`` default-on ranges."""
     force_full_n: float | None = 40.0
     """N: the palm force at curriculum level α = 1. Each hold draws a random direction of
     magnitude α × this (the evaluation's ``--force`` draw, so α = 0.75 is ``--force 30``);

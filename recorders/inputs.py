@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop_data.loop import EVENT_BUTTONS, InputSource
-from teleop_data.vr_input import LEFT_BUTTONS, ControllerFrame
+from teleop_data.loop import InputSource
+from teleop_data.vr_input import EVENT_BUTTONS, LEFT_BUTTONS, ControllerFrame
 
 INPUTS: tuple[str, ...] = ("scripted", "webxr")
 
@@ -57,10 +57,29 @@ def make_input(spec: str, task: str, **options) -> InputBinding:
         op = make_operator(task)
         return InputBinding("scripted", op, human=False, config=dataclasses.asdict(op.config))
     if spec == "webxr":
-        from recorders.webxr import make_binding
-
-        return make_binding(**options)
+        return webxr_binding(**options)
     raise ValueError(f"unknown input {spec!r}; valid: {', '.join(INPUTS)}")
+
+
+def webxr_binding(**options) -> InputBinding:
+    """The ``webxr`` :class:`InputBinding`: a :class:`WebXRInput` configured
+    by ``options`` (:class:`WebXRConfig` fields), a human input (wall-clock pacing), with its
+    per-tick feedback and its close hook. Raises ValueError for bad options."""
+    from recorders.webxr import WebXRConfig, WebXRInput  # websockets, cryptography: on demand
+
+    try:
+        config = WebXRConfig(**options)
+    except TypeError as e:  # an unknown keyword
+        raise ValueError(f"webxr: {e}".replace("WebXRConfig.__init__()", "WebXRConfig")) from None
+    source = WebXRInput(config)
+    return InputBinding(
+        "webxr",
+        source,
+        human=True,
+        config=source.describe(),
+        on_tick=source.on_tick,
+        close=source.close,
+    )
 
 
 class KeyButtons:

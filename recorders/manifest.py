@@ -7,72 +7,17 @@ manifest is rebuilt from the ``.mcap`` files (:meth:`Manifest.rebuild`).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from recorders.episode_entry import EpisodeEntry
+from recorders.reading import entry_from_file
 from recorders.storage import EPISODE_PREFIX, atomic_write_json, episode_index
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "g1-teleop-manifest/1"
-OUTCOMES = ("save", "discard", "timeout", "interrupted", "incomplete")
-"""``save``/``discard``: the operator's choice; ``timeout``: the task's time limit ended it;
-``interrupted``: the session was stopped (SIGINT/SIGTERM); ``incomplete``: a recovered episode
-whose stream ended before any of those."""
-
-
-@dataclass
-class EpisodeEntry:
-    """One episode file. Times in s; ``drops`` ticks dropped by a full queue."""
-
-    file: str
-    index: int
-    task: str = ""
-    seed: int | None = None
-    controller: str = ""
-    input: str = ""
-    force_n: float = 0.0
-    outcome: str = "incomplete"
-    discarded: bool = False
-    marked: str | None = None
-    success: bool = False
-    duration_s: float = 0.0
-    ticks: int = 0
-    messages: int = 0
-    drops: int = 0
-    recovered: bool = False
-    bytes: int = 0
-    sha256: str = ""
-    model_hash: str = ""
-    started_at: str = ""
-    wall_s: float | None = None
-    note: str = ""
-
-    def __post_init__(self) -> None:
-        if self.outcome not in OUTCOMES:
-            raise ValueError(
-                f"EpisodeEntry.outcome must be one of {', '.join(OUTCOMES)}, got {self.outcome!r}"
-            )
-        self.discarded = self.outcome == "discard"
-
-    @staticmethod
-    def from_dict(d: dict) -> EpisodeEntry:
-        names = {f.name for f in fields(EpisodeEntry)}
-        return EpisodeEntry(**{k: v for k, v in d.items() if k in names})
-
-
-def sha256_file(path: Path, block: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(block):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def utc_now() -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
 @dataclass
@@ -111,8 +56,6 @@ class Manifest:
     @staticmethod
     def rebuild(folder: Path) -> Manifest:
         """A manifest made from the metadata of every finished ``episode_*.mcap`` in ``folder``."""
-        from recorders.reading import entry_from_file
-
         m = Manifest(Path(folder))
         for p in sorted(Path(folder).glob(f"{EPISODE_PREFIX}*.mcap")):
             try:
@@ -139,8 +82,6 @@ class Manifest:
         for p in sorted(self.folder.glob(f"{EPISODE_PREFIX}*.mcap")):
             if p.name in listed:
                 continue
-            from recorders.reading import entry_from_file
-
             try:
                 self.upsert(entry_from_file(p))
             except Exception as e:  # one unreadable file must not hide the others

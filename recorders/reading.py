@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from recorders.manifest import EpisodeEntry, sha256_file
+from recorders.episode_entry import EpisodeEntry, sha256_file
 from recorders.storage import episode_index
 from teleop_data.schemas import (
     METADATA_EPISODE,

@@ -18,7 +18,8 @@ from mcap.records import Message
 from mcap.writer import CompressionType, Writer
 
 from recorders.encode import EVENT_TYPES, episode_event, ns
-from recorders.manifest import EpisodeEntry, Manifest, sha256_file, utc_now
+from recorders.episode_entry import EpisodeEntry, sha256_file, utc_now
+from recorders.manifest import Manifest
 from recorders.reading import LinearRead, read_linear
 from recorders.storage import PART_SUFFIX, episode_index, fsync_dir
 from teleop_data.schemas import (

@@ -28,8 +28,9 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+from recorders.episode_entry import EpisodeEntry, sha256_file, utc_now
 from recorders.inputs import INPUTS, TERMINAL_KEYS, KeyButtons, TerminalKeys, make_input
-from recorders.manifest import EpisodeEntry, Manifest, sha256_file, utc_now
+from recorders.manifest import Manifest
 from recorders.recorder import STATE_SPEC, Recorder, RecorderConfig, RecorderError
 from recorders.recovery import recover_folder
 from recorders.robots import RobotChoice

@@ -118,8 +118,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
-    from teleop_data.fileio import FileProblem
     from reporting.tables import ReportError
+    from teleop_data.fileio import FileProblem
 
     args = build_parser().parse_args(argv)
     try:

@@ -1,8 +1,8 @@
 """Learning curves of a fine-tuning run to PNG, from its ``train_log.jsonl``.
 
-    uv run python -m reporting.ppo_curves outputs/ppo                # → outputs/ppo/learning_curves.png
+    uv run python -m reporting.ppo_curves outputs/ppo        # → outputs/ppo/learning_curves.png
     uv run python -m reporting.ppo_curves outputs/ppo/train_log.jsonl --out curves.png
-    uv run python -m reporting.ppo_curves A=outputs/ppo_a B=outputs/ppo_b --out compare.png  # compared
+    uv run python -m reporting.ppo_curves A=outputs/ppo_a B=outputs/ppo_b --out compare.png
 
 Panels over environment steps: reward (total and each weighted term), tracking error (mm) and
 success rate, the curriculum's α (mean and 10–90 % band), KL / approx-KL / clip fraction, the

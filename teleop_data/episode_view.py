@@ -40,7 +40,6 @@ COLORS = {
 }
 
 
-
 @dataclass
 class EpisodeView:
     """What the viewer draws, from either source. Torso-frame poses are packed like

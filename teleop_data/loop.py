@@ -16,15 +16,13 @@ from teleop_data.controllers import Controller
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import InputVerdict, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState, TeleopSim
-from teleop_data.vr_input import BimanualClutch, ButtonEdges, ClutchConfig, ControllerFrame
-
-EVENT_BUTTONS: dict[str, str] = {
-    "A": "save",
-    "B": "discard",
-    "X": "mark_success",
-    "Y": "mark_fail",
-}
-"""Episode controls on the controllers' face buttons (right A/B, left X/Y)."""
+from teleop_data.vr_input import (
+    EVENT_BUTTONS,
+    BimanualClutch,
+    ButtonEdges,
+    ClutchConfig,
+    ControllerFrame,
+)
 
 
 class InputSource(Protocol):

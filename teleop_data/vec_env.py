@@ -58,6 +58,7 @@ from teleop_data.randomization import RandomizationConfig
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import N_ARM_JOINTS, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState
+from teleop_data.spaces import teleop_spaces
 from teleop_data.tasks import make_task
 from teleop_data.vector.inputs import ClutchBatch, InputGateBatch
 from teleop_data.vector.operators import OperatorBatch
@@ -218,8 +219,6 @@ class G1TeleopVecEnv(VectorEnv):
         )
 
     def _spaces(self) -> None:
-        from teleop_data.env import teleop_spaces
-
         self.single_observation_space, self.single_action_space = teleop_spaces(
             self._q_lo, self._q_hi
         )

@@ -35,6 +35,14 @@ VALID_BUTTONS: frozenset[str] = LEFT_BUTTONS | RIGHT_BUTTONS
 # "thumbstick" exists on both hands, so ButtonEdges reports it qualified by hand.
 EDGE_NAMES: frozenset[str] = frozenset({"X", "Y", "A", "B", "left_thumbstick", "right_thumbstick"})
 
+EVENT_BUTTONS: dict[str, str] = {
+    "A": "save",
+    "B": "discard",
+    "X": "mark_success",
+    "Y": "mark_fail",
+}
+"""Episode controls on the controllers' face buttons (right A/B, left X/Y)."""
+
 _NAN3 = np.full(3, np.nan)
 _NAN4 = np.full(4, np.nan)
 _NAN3.setflags(write=False)

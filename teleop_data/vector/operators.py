@@ -25,11 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop_data.loop import EVENT_BUTTONS
 from teleop_data.operators.base import HISTORY_LEN, ScriptedOperator
 from teleop_data.sim import SceneState
 from teleop_data.transforms import R_ZUP_FROM_YUP, norm_batch, quat_mul_batch
 from teleop_data.vector.kernels import N_COLS, append_rows, emit_rows, frame_round
+from teleop_data.vr_input import EVENT_BUTTONS
 
 BOUND_FIELDS: tuple[tuple[str, tuple[int, ...], type], ...] = (
     ("ctrl_pos", (2, 3), float),

@@ -9,7 +9,7 @@ Each reader mirrors the single-episode code it replaces (``TeleopSim.hand_poses`
 from __future__ import annotations
 
 import functools
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -21,8 +21,20 @@ from teleop_data.tasks import pick_place as pp
 from teleop_data.vector.kernels import mat2quat, quat2mat
 from teleop_data.vector.physics import BatchScene
 
-if TYPE_CHECKING:
-    from teleop_data.vec_env import G1TeleopVecEnv
+
+class SlotArrays(Protocol):
+    """The batched env's per-slot arrays that the readers fill and read (``G1TeleopVecEnv``'s,
+    named here so that this module stays below ``teleop_data.vec_env``): joint state ``_q``,
+    ``_qd`` (N, 14); torso-frame palms ``_hand_pos`` (N, 2, 3) m, ``_hand_quat`` (N, 2, 4);
+    ``_env_state`` (N, 16); slot times ``_t`` (N,) s."""
+
+    _q: np.ndarray
+    _qd: np.ndarray
+    _hand_pos: np.ndarray
+    _hand_quat: np.ndarray
+    _env_state: np.ndarray
+    _t: np.ndarray
+
 
 _COS_TILT = float(np.cos(pp.MAX_TILT_RAD))
 _COS_YAW = float(np.cos(bi.MAX_YAW_RAD))
@@ -48,7 +60,7 @@ class TaskReader:
         self._obj_quat = np.zeros((scene.n, 4))
 
     # ------------------------------------------------------------------ per tick
-    def read(self, env: G1TeleopVecEnv, slots: np.ndarray | slice) -> None:
+    def read(self, env: SlotArrays, slots: np.ndarray | slice) -> None:
         """Fill the env's per-slot arrays for this group's ``slots`` (its slot indices, or a
         slice that selects them) from the batch."""
         sc, ix = self.scene, self.scene.index
@@ -100,7 +112,7 @@ class TaskReader:
 
     # ------------------------------------------------------------------ per slot
     def scene_states(
-        self, env: G1TeleopVecEnv, slots: np.ndarray, rows: np.ndarray
+        self, env: SlotArrays, slots: np.ndarray, rows: np.ndarray
     ) -> list[SceneState]:
         """The operators' views of ``slots`` (M,) (rows ``rows`` (M,) of this batch) now, one
         :class:`TickScene` each: the hands and the moving object as rows of arrays gathered
@@ -120,7 +132,7 @@ class TaskReader:
             for i, (t, p, q) in enumerate(zip(times, hand_pos, hand_quat, strict=True))
         ]
 
-    def scene_state(self, env: G1TeleopVecEnv, slot: int, row: int) -> SceneState:
+    def scene_state(self, env: SlotArrays, slot: int, row: int) -> SceneState:
         """The operator's view of slot ``slot`` (row ``row`` of this batch) now."""
         return self.scene_states(env, np.array([slot]), np.array([row]))[0]
 

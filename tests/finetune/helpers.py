@@ -21,15 +21,15 @@ TINY: dict = {
 """The tiny teleop_lstm of the plugin's tests (same structure as the default)."""
 
 
-def standin_spec_fields(policy_dir, **overrides) -> dict:
-    """The :class:`~finetune.rollout.WorkerSpec` fields of the tests' one-task stand-in rollout
-    (no randomisation, default rewards and curriculum, std 0.02 rad / 0.5 N·m); ``overrides``
-    set or add fields (num_envs, steps_per_env, sequence_length, …)."""
+def tiny_spec_fields(policy_dir, **overrides) -> dict:
+    """The :class:`~finetune.rollout.WorkerSpec` fields of the tests' one-task rollout on the
+    batched env (no randomisation, default rewards and curriculum, std 0.02 rad / 0.5 N·m);
+    ``overrides`` set or add fields (num_envs, steps_per_env, sequence_length, …)."""
     from finetune.config import CurriculumConfig, RewardConfig
 
     return {
         "policy_dir": str(policy_dir),
-        "env_kind": "standin",
+        "env_kind": "vector",
         "tasks": ("pick_place",),
         "first_slot": 0,
         "randomization": False,
@@ -41,11 +41,11 @@ def standin_spec_fields(policy_dir, **overrides) -> dict:
     }
 
 
-def standin_spec(policy_dir, **overrides):
-    """:func:`standin_spec_fields` as a :class:`~finetune.rollout.WorkerSpec`."""
+def tiny_spec(policy_dir, **overrides):
+    """:func:`tiny_spec_fields` as a :class:`~finetune.rollout.WorkerSpec`."""
     from finetune.rollout import WorkerSpec
 
-    return WorkerSpec(**standin_spec_fields(policy_dir, **overrides))
+    return WorkerSpec(**tiny_spec_fields(policy_dir, **overrides))
 
 
 def tiny_stats(seed: int = 0) -> dict[str, dict[str, np.ndarray]]:

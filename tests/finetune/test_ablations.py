@@ -53,7 +53,7 @@ def test_scratch_actor_is_reinitialised_and_keeps_the_bc_buffers(tiny_policy, tm
         cfg = FinetuneConfig(
             policy=str(tiny_policy),
             out=str(tmp_path / init),
-            env=EnvConfig(kind="standin", num_envs=2),
+            env=EnvConfig(kind="vector", num_envs=2),
             actor=ActorConfig(init=init, bc_pull=0.0),
             reward=RewardConfig(imitation=0.0),
         )
@@ -168,7 +168,7 @@ def test_the_critic_starts_from_the_seed(tiny_policy, tmp_path) -> None:
 
     def critic(seed: int) -> dict[str, torch.Tensor]:
         cfg = FinetuneConfig(
-            policy=str(tiny_policy), out=str(tmp_path / str(seed)), env=EnvConfig(kind="standin")
+            policy=str(tiny_policy), out=str(tmp_path / str(seed)), env=EnvConfig(kind="vector")
         )
         cfg.rollout.seed = seed
         torch.manual_seed(seed + 17)  # the global generator's state must not matter

@@ -173,13 +173,13 @@ def test_the_torque_inputs_are_normalised_as_the_processors_do(torque_policy, ti
 def test_the_worker_runs_one_observer_per_slot(torque_policy) -> None:
     """observation.disturbance in the rollout: each slot's own DisturbanceFeature over that
     slot's observations, restarted where its episode starts (the env does not provide it)."""
-    from helpers import FakeVecEnv, standin_spec
+    from helpers import FakeVecEnv, tiny_spec
 
     from finetune.rollout import RolloutWorker
     from teleop_data.dob import DisturbanceFeature
 
     w = RolloutWorker(
-        standin_spec(torque_policy, num_envs=3, steps_per_env=8, sequence_length=4),
+        tiny_spec(torque_policy, num_envs=3, steps_per_env=8, sequence_length=4),
         env=FakeVecEnv(3),
     )
     ref = [DisturbanceFeature() for _ in range(3)]
@@ -205,7 +205,7 @@ def test_the_worker_runs_one_ik_per_slot(tmp_path) -> None:
     """observation.ik in the rollout: each slot's ArmIK restarted from the measured joints at
     an episode start, else told the command the env executed, then solving for the slot's
     targets with its active arms, as PolicyController does."""
-    from helpers import FakeVecEnv, make_tiny_policy_folder, standin_spec
+    from helpers import FakeVecEnv, make_tiny_policy_folder, tiny_spec
 
     from finetune.rollout import RolloutWorker
     from teleop_data.contract import unpack_vr
@@ -215,7 +215,7 @@ def test_the_worker_runs_one_ik_per_slot(tmp_path) -> None:
         tmp_path / "pretrained_model", ik_input=True, action_mode="ik_residual"
     )
     w = RolloutWorker(
-        standin_spec(folder, num_envs=2, steps_per_env=8, sequence_length=4), env=FakeVecEnv(2)
+        tiny_spec(folder, num_envs=2, steps_per_env=8, sequence_length=4), env=FakeVecEnv(2)
     )
     ref = [ArmIK() for _ in range(2)]
     env = FakeVecEnv(2)

@@ -9,7 +9,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-from helpers import standin_spec_fields
+from helpers import tiny_spec_fields
 
 from finetune.rollout import (
     ProcessBackend,
@@ -24,7 +24,7 @@ HAVE_RAY = importlib.util.find_spec("ray") is not None
 
 
 def specs(policy_dir):
-    kw = standin_spec_fields(
+    kw = tiny_spec_fields(
         policy_dir, tasks=("door", "pick_place"), steps_per_env=12, sequence_length=5
     )
     del kw["first_slot"]  # worker_specs sets it per worker

@@ -1,4 +1,4 @@
-"""finetune-ppo end to end on the tiny policy and the stand-in env: a kill -9 mid-run, then
+"""finetune-ppo end to end on the tiny policy and the batched env (2 slots): a kill -9 mid-run, then
 --resume continues from the last checkpoint; the output reloads as policy:PATH."""
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def args(policy: Path, out: Path) -> list[str]:
         "--checkpoint-every",
         "1",
         "--env",
-        "standin",
+        "vector",
         "--quiet",
         "--set",
         "env.randomization=false",

@@ -20,7 +20,7 @@ from teleop_data.contract import TASKS
 @pytest.mark.parametrize(
     ("cls", "kw", "match"),
     [
-        (EnvConfig, {"kind": "gpu"}, "EnvConfig.kind.*auto, vector, standin"),
+        (EnvConfig, {"kind": "gpu"}, "EnvConfig.kind.*auto, vector"),
         (EnvConfig, {"tasks": "dance"}, "EnvConfig.tasks.*dance"),
         (EnvConfig, {"num_envs": 0}, "EnvConfig.num_envs"),
         (EnvConfig, {"force_full_n": 0.0}, "EnvConfig.force_full_n"),
@@ -86,7 +86,7 @@ def test_default_std_is_picked_by_the_policy_action_mode(tmp_path, mode) -> None
 
     folder = make_tiny_policy_folder(tmp_path / "bc", action_mode=mode)
     cfg = FinetuneConfig(
-        policy=str(folder), out=str(tmp_path / "o"), env=EnvConfig(kind="standin", num_envs=2)
+        policy=str(folder), out=str(tmp_path / "o"), env=EnvConfig(kind="vector", num_envs=2)
     )
     assert cfg.actor.std_q_rad is None
     learner = Learner(cfg, folder)
@@ -126,7 +126,7 @@ def test_thread_counts_default_to_one_none_is_the_cores_and_saved(tmp_path) -> N
     cfg = FinetuneConfig(
         policy=str(folder),
         out=str(tmp_path / "o"),
-        env=EnvConfig(kind="standin", num_envs=2),
+        env=EnvConfig(kind="vector", num_envs=2),
         torch_threads=None,
         update_threads=None,
     )
@@ -138,7 +138,7 @@ def test_thread_counts_default_to_one_none_is_the_cores_and_saved(tmp_path) -> N
     two = FinetuneConfig(
         policy=str(folder),
         out=str(tmp_path / "o2"),
-        env=EnvConfig(kind="standin", num_envs=2),
+        env=EnvConfig(kind="vector", num_envs=2),
         rollout=RolloutConfig(workers=2),
         torch_threads=None,
     )

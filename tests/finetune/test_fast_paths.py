@@ -9,7 +9,7 @@ import copy
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv, standin_spec
+from helpers import FakeVecEnv, tiny_spec
 from test_backends import assert_same
 
 from finetune.actor_critic import (
@@ -31,7 +31,7 @@ from teleop_data.contract import OBS_STATE
 
 
 def spec(policy_dir, n: int = 3, overlap_bc: bool = False) -> WorkerSpec:
-    return standin_spec(
+    return tiny_spec(
         policy_dir, num_envs=n, steps_per_env=17, sequence_length=5, overlap_bc=overlap_bc
     )
 

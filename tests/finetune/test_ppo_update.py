@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv, standin_spec
+from helpers import FakeVecEnv, tiny_spec
 
 from finetune.actor_critic import Critic
 from finetune.algorithms.ppo import PPO
@@ -16,7 +16,7 @@ from finetune.storage.rollout_storage import build_sequences
 
 
 def rollout(policy_dir):
-    spec = standin_spec(policy_dir, num_envs=4, steps_per_env=24, sequence_length=8)
+    spec = tiny_spec(policy_dir, num_envs=4, steps_per_env=24, sequence_length=8)
     w = RolloutWorker(spec, env=FakeVecEnv(4))
     return w, w.collect(RolloutRequest(None, np.zeros(4), 0.5, noise_seed=0, reset_seed=0))
 
@@ -121,7 +121,7 @@ def test_update_on_two_threads_matches_one_and_restores_the_count(tiny_policy, t
         cfg = FinetuneConfig(
             policy=str(tiny_policy),
             out=str(tmp_path / f"o{threads}"),
-            env=EnvConfig(kind="standin", num_envs=4),
+            env=EnvConfig(kind="vector", num_envs=4),
             ppo=PPOConfig(epochs=2, minibatches=2, sequence_length=8),
             update_threads=threads,
         )

@@ -26,7 +26,7 @@ def args(policy: Path, out: Path, steps: int = 2 * PER_ITER) -> list[str]:
     return [
         "--policy", str(policy), "--out", str(out), "--steps", str(steps),
         "--num-envs", "2", "--steps-per-env", "32", "--sequence-length", "8",
-        "--checkpoint-every", "1", "--env", "standin", "--quiet",
+        "--checkpoint-every", "1", "--env", "vector", "--quiet",
         "--set", "env.randomization=false", "--set", "critic.warmup_max_iterations=1",
     ]  # fmt: skip
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import FakeVecEnv, make_tiny_policy_folder, standin_spec
+from helpers import FakeVecEnv, make_tiny_policy_folder, tiny_spec
 
 from finetune.rollout import RolloutRequest, RolloutWorker, WorkerSpec
 from finetune.storage.rollout_storage import build_sequences, pad, split_segments, unpad
@@ -41,7 +41,7 @@ def test_segments_by_hand() -> None:
 
 
 def spec(policy_dir, n: int, seq: int) -> WorkerSpec:
-    return standin_spec(policy_dir, num_envs=n, steps_per_env=29, sequence_length=seq)
+    return tiny_spec(policy_dir, num_envs=n, steps_per_env=29, sequence_length=seq)
 
 
 def assert_carries_reproduce_means(w: RolloutWorker, tr) -> None:

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from recorders.manifest import MANIFEST_NAME, Manifest, sha256_file
+from recorders.episode_entry import sha256_file
+from recorders.manifest import MANIFEST_NAME, Manifest
 from recorders.reading import iter_messages, read_metadata
 from recorders.replay import replay_episode
 from recorders.session import SessionConfig

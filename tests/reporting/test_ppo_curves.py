@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from reporting.ppo_curves import main, reward_terms, smooth
 from finetune.rewards import TERMS
+from reporting.ppo_curves import main, reward_terms, smooth
 
 
 @pytest.mark.skipif(

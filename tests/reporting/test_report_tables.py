@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from report_helpers import result as _result
 
-from teleop_data.metrics import mean_ci95, wilson_interval
 from reporting.tables import (
     ReportError,
     build_report,
@@ -21,6 +20,7 @@ from reporting.tables import (
     pooled,
     table1,
 )
+from teleop_data.metrics import mean_ci95, wilson_interval
 
 
 @pytest.fixture

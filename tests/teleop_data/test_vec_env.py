@@ -462,8 +462,8 @@ def test_randomised_forced_mixed_tasks_autoreset_and_stay_finite(monkeypatch):
 
 
 def test_batched_rotations_match_mujoco():
-    """transforms' batched rotations against mju_quat2Mat / mju_mat2Quat on random rotations (all four
-    branches of mat2quat, batched and the all-positive-trace fast path): within 1 ulp."""
+    """transforms' batched rotations against mju_quat2Mat / mju_mat2Quat on random rotations (all
+    four branches of mat2quat, batched and the all-positive-trace fast path): within 1 ulp."""
     from teleop_data.transforms import mat2quat_batch as mat2quat
     from teleop_data.transforms import quat2mat_batch as quat2mat
 

@@ -7,9 +7,9 @@ from bisect import bisect_right
 import numpy as np
 import pytest
 
+from teleop_data import transforms
 from teleop_data.operators import make_operator
 from teleop_data.operators.base import HISTORY_LEN
-from teleop_data import transforms
 from teleop_data.vector import kernels
 from teleop_data.vector.operators import (
     _KERNEL_COLS,

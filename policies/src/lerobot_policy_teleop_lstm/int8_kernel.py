@@ -34,15 +34,11 @@ import subprocess
 import tempfile
 from ctypes import POINTER, byref, c_char_p, c_float, c_int, c_int32, c_int64, c_void_p
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from teleop_lstm_constants import ACTION_DIM, STATE_DIM, VR_DIM
 from torch import Tensor, nn
-
-if TYPE_CHECKING:
-    from .modeling_teleop_lstm import Carry, TeleopLSTMPolicy
 
 SOURCE = Path(__file__).with_name("int8_step.c")
 CFLAGS: tuple[str, ...] = ("-O3", "-march=native", "-fPIC", "-shared")
@@ -277,7 +273,7 @@ class Int8Step:
     one scratch buffer per instance.
     """
 
-    def __init__(self, policy: TeleopLSTMPolicy) -> None:
+    def __init__(self, policy: nn.Module) -> None:  # a TeleopLSTMPolicy (this module is below it)
         self.lib = load_library()
         """The loaded kernel library (also :func:`hand_context`'s)."""
         self._keep: list[object] = []  # owners of every buffer the C struct points to
@@ -381,7 +377,11 @@ class Int8Step:
         return [p._version for p in self._params] != self._versions
 
     def __call__(
-        self, vr: Tensor, state: Tensor, task: Tensor, carry: Carry | None
+        self,
+        vr: Tensor,
+        state: Tensor,
+        task: Tensor,
+        carry: tuple[Tensor, ...] | None,  # a Carry
     ) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor, Tensor]]:
         """One frame of (B, ·) float32 CPU inputs from ``carry`` (None: episode start) →
         (mean (B, 28), (hist (B, history − 1, 56), h, c (layers, B, hidden), mean)), mean

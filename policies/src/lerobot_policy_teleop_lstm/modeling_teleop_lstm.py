@@ -44,7 +44,7 @@ loss (their history and LSTM state are truncated).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -66,9 +66,7 @@ from teleop_lstm_constants import (
 from torch import Tensor, nn
 
 from .configuration_teleop_lstm import TeleopLSTMConfig
-
-if TYPE_CHECKING:
-    from .int8_kernel import Int8Step
+from .int8_kernel import Int8Step, hand_context
 
 N_JOINTS = ACTION_DIM // 2
 FRAME_DIM = 2 * N_JOINTS + ACTION_DIM  # q, q̇ (normalised state) and the previous action
@@ -625,8 +623,6 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
     def _int8_copy(self) -> Int8Step:
         """The int8 copy, (re)built from the fp32 parameters when missing or stale."""
         if self._int8 is None or self._int8.stale():
-            from .int8_kernel import Int8Step
-
             if not self.config.int8_capable:
                 raise ValueError(
                     "teleop_lstm inference_dtype='int8' has no kernel for "
@@ -649,8 +645,6 @@ class TeleopLSTMPolicy(PreTrainedPolicy):
         hand = batch.get(OBS_HAND)
         if self.config.inference_dtype != "int8" or not self.config.hand_input or hand is None:
             return self._batch_context(batch)
-        from .int8_kernel import hand_context
-
         c = self.config
         lib = self._int8_copy().lib
         ctx = hand_context(
