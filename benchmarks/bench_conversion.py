@@ -87,12 +87,7 @@ def convert(src: Path, root: Path, writer: str = "direct"):
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--recordings", type=Path, default=None, help="reuse this session folder")
-    p.add_argument("--no-write", action="store_true", help="print only, leave docs alone")
-    args = p.parse_args()
+    args = _parser().parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     work = Path(tempfile.mkdtemp(prefix="bench_conversion_"))
     try:
@@ -101,44 +96,80 @@ def main() -> None:
             src = work / "recordings"
             print(f"recording {args.episodes} pick_place episodes …", flush=True)
             record(src, args.episodes)
-        load = os.getloadavg()[0]
-        cpu = pin_one_core()
-        t0 = time.perf_counter()
-        import lerobot.datasets.lerobot_dataset  # noqa: F401
+        body = _section(args, *_measure(args, src, work))
+        print(body)
+        if not args.no_write:
+            write_section("conversion", body)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
-        import_s = time.perf_counter() - t0
-        files = sorted(src.rglob("episode_*.mcap"))
-        convert(src, work / "warmup")  # first-use costs (lazy imports, caches)
-        walls, reads, writes = [], [], []
-        report = None
-        for i in range(args.repeats):
-            r, pieces = read_and_resample(files)
-            reads.append(r)
-            writes.append(write_only(pieces, work / f"w{i}"))
-            w, report = convert(src, work / f"ds{i}")
-            walls.append(w)
-        slow_wall, _ = convert(src, work / "slow", writer="lerobot")
-        recorded = report.recorded_s
-        wall = float(np.median(walls))
-        read = float(np.median(reads))
-        write = float(np.median(writes))
-        frames = sum(a["frames"] for a in report.added)
-        rtf = recorded / wall
-        n_ep = len(report.added)
-        rows = [
-            ("whole conversion (`convert_sessions`, direct writer)", walls),
-            ("of which: reading + resampling, no writing", reads),
-            ("of which: the direct writer alone on the same frames", writes),
-            ("whole conversion through LeRobot's API (`--writer lerobot`)", [slow_wall]),
-        ]
-        table = "\n".join(
-            f"| {name} | {1000 * np.median(v):.0f} | {1000 * min(v):.0f} | "
-            f"{1000 * np.median(v) / n_ep:.0f} | {recorded / np.median(v):.0f}× | "
-            f"{recorded / min(v):.0f}× |"
-            for name, v in rows
-        )
-        verdict = "met" if rtf >= TARGET else "missed"
-        body = f"""## Conversion: MCAP episodes → LeRobot dataset
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--recordings", type=Path, default=None, help="reuse this session folder")
+    p.add_argument("--no-write", action="store_true", help="print only, leave docs alone")
+    return p
+
+
+def _measure(args: argparse.Namespace, src: Path, work: Path) -> tuple:
+    """Load average, pinned CPU, LeRobot's import time (s), then ``--repeats`` conversions of
+    ``src`` into ``work`` (wall, read + resample, write-only: lists of s), one through LeRobot's
+    API (s) and the last conversion's report."""
+    load = os.getloadavg()[0]
+    cpu = pin_one_core()
+    t0 = time.perf_counter()
+    import lerobot.datasets.lerobot_dataset  # noqa: F401
+
+    import_s = time.perf_counter() - t0
+    files = sorted(src.rglob("episode_*.mcap"))
+    convert(src, work / "warmup")  # first-use costs (lazy imports, caches)
+    walls, reads, writes = [], [], []
+    report = None
+    for i in range(args.repeats):
+        r, pieces = read_and_resample(files)
+        reads.append(r)
+        writes.append(write_only(pieces, work / f"w{i}"))
+        w, report = convert(src, work / f"ds{i}")
+        walls.append(w)
+    slow_wall, _ = convert(src, work / "slow", writer="lerobot")
+    return load, cpu, import_s, walls, reads, writes, slow_wall, report
+
+
+def _section(
+    args: argparse.Namespace,
+    load: float,
+    cpu: int | None,
+    import_s: float,
+    walls: list[float],
+    reads: list[float],
+    writes: list[float],
+    slow_wall: float,
+    report,
+) -> str:
+    """The ``conversion`` section of docs/benchmarks.md from :func:`_measure`'s numbers."""
+    recorded = report.recorded_s
+    wall = float(np.median(walls))
+    read = float(np.median(reads))
+    write = float(np.median(writes))
+    frames = sum(a["frames"] for a in report.added)
+    rtf = recorded / wall
+    n_ep = len(report.added)
+    rows = [
+        ("whole conversion (`convert_sessions`, direct writer)", walls),
+        ("of which: reading + resampling, no writing", reads),
+        ("of which: the direct writer alone on the same frames", writes),
+        ("whole conversion through LeRobot's API (`--writer lerobot`)", [slow_wall]),
+    ]
+    table = "\n".join(
+        f"| {name} | {1000 * np.median(v):.0f} | {1000 * min(v):.0f} | "
+        f"{1000 * np.median(v) / n_ep:.0f} | {recorded / np.median(v):.0f}× | "
+        f"{recorded / min(v):.0f}× |"
+        for name, v in rows
+    )
+    verdict = "met" if rtf >= TARGET else "missed"
+    return f"""## Conversion: MCAP episodes → LeRobot dataset
 
 Machine: {machine()}; pinned to CPU {cpu}. Command: \
 `python benchmarks/bench_conversion.py --episodes {args.episodes} --repeats {args.repeats}`.
@@ -165,11 +196,6 @@ with `LeRobotDataset`. Through LeRobot's API the same conversion runs at \
 histogram loop per dimension, the image-embedding map). Of the direct path's time, reading \
 (chunk decompression, protobuf decoding through one merged parse per topic) and resampling take \
 {100 * read / wall:.0f} %, writing {100 * write / wall:.0f} %."""
-        print(body)
-        if not args.no_write:
-            write_section("conversion", body)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

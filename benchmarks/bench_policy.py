@@ -337,6 +337,18 @@ def bench_training(root: Path, repo_id: str, meta, batch_size: int, steps: int) 
 
 
 def main() -> None:
+    args = _parser().parse_args()
+    if args.loaded_only:
+        loaded_main(args)
+        return
+    cpu, rows, ctrl, train = _measure(args)
+    print(rows, ctrl, train)
+    if args.no_write:
+        return
+    write_section("policy", _section(args, cpu, rows, ctrl, train))
+
+
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=2000)
     ap.add_argument("--warmup", type=int, default=300)
@@ -349,11 +361,12 @@ def main() -> None:
         action="store_true",
         help="only the rollout default: a loaded policy:PATH with no option vs @float32",
     )
-    args = ap.parse_args()
-    if args.loaded_only:
-        loaded_main(args)
-        return
+    return ap
 
+
+def _measure(args: argparse.Namespace) -> tuple[int | None, dict, dict, dict]:
+    """The pinned CPU, then select_action per size, PolicyController.act per dtype and BC
+    training (:func:`bench_select_action`, :func:`bench_controller`, :func:`bench_training`)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot_policy_teleop_lstm.modeling_teleop_lstm import TeleopLSTMPolicy
@@ -384,19 +397,19 @@ def main() -> None:
         os.sched_setaffinity(0, all_cpus)
         torch.set_num_threads(len(all_cpus))
         train = bench_training(root, repo_id, meta, args.batch_size, args.train_steps)
-    print(rows, ctrl, train)
-    if args.no_write:
-        return
+    return cpu, rows, ctrl, train
 
-    d = rows["default"]
 
-    def verdict(hz: float) -> str:
-        return "met" if hz >= TARGET_HZ else "missed"
+def _verdict(hz: float) -> str:
+    return "met" if hz >= TARGET_HZ else "missed"
 
-    reading = (
+
+def _reading(d: dict, window: int) -> str:
+    """The section's reading of the default size's row ``d``."""
+    return (
         f"Reading: at the default size the {TARGET_HZ:,} Hz target is "
-        f"{verdict(d['float32_hz'])} by fp32 ({d['float32_hz']:.0f} Hz) and "
-        f"{verdict(d['int8_hz'])} by int8 ({d['int8_hz']:.0f} Hz). At batch 1 each fp32 call "
+        f"{_verdict(d['float32_hz'])} by fp32 ({d['float32_hz']:.0f} Hz) and "
+        f"{_verdict(d['int8_hz'])} by int8 ({d['int8_hz']:.0f} Hz). At batch 1 each fp32 call "
         f"streams all {d['float32_mb']:.1f} MB of weights (L3 cache here: {_l3_cache()}); the "
         f"fp32 weight GEMVs alone take {d['floor_us']:.0f} µs, so no fp32 implementation of the "
         f"default model exceeds ~{1e6 / d['floor_us']:.0f} Hz on this CPU, and the fp32 path "
@@ -406,11 +419,15 @@ def main() -> None:
         "dot products (int8 weights per row, int16 activations per call; the encoders' first "
         "layers and the action head stay fp32). Its actions differ from fp32 by at most "
         f"{d['dev_max']:.3f} (mean {d['dev_mean']:.4f}) of the fp32 action std over a "
-        f"{args.window}-frame closed-loop window of the seeded, untrained model. "
+        f"{window}-frame closed-loop window of the seeded, untrained model. "
         "`PolicyController.act` adds LeRobot's processor pipelines (dict and transition "
         "conversions). A 50 Hz control loop has 20,000 µs per tick, so rollout is not the "
         "bottleneck either way."
     )
+
+
+def _infer_table(rows: dict, ctrl: dict) -> str:
+    """The inference table: one row per size and inference dtype."""
     infer_rows = []
     for size, label in (("default", "default"), ("small", "small (LSTM 256, trunk 256/128)")):
         r = rows[size]
@@ -429,13 +446,13 @@ def main() -> None:
                     f"{r[dtype + '_mb']:.1f}",
                     f"{r[dtype + '_us']:.0f}",
                     f"{r[dtype + '_hz']:.0f}",
-                    verdict(r[dtype + "_hz"]) if size == "default" else "–",
+                    _verdict(r[dtype + "_hz"]) if size == "default" else "–",
                     f"{r['floor_us']:.0f}" if dtype == "float32" else "–",
                     dev,
                     f"{act['act_us']:.0f} ({act['act_hz']:.0f})" if act else "–",
                 ]
             )
-    infer_table = _table(
+    return _table(
         [
             "size",
             "inference_dtype",
@@ -450,7 +467,11 @@ def main() -> None:
         ],
         infer_rows,
     )
-    train_table = _table(
+
+
+def _train_table(train: dict) -> str:
+    """The BC training throughput table."""
+    return _table(
         [
             "update only (samples/s)",
             "data loading only (samples/s)",
@@ -466,7 +487,11 @@ def main() -> None:
             ]
         ],
     )
-    body = f"""## Policy: teleop_lstm inference rate and BC training throughput
+
+
+def _section(args: argparse.Namespace, cpu: int | None, rows: dict, ctrl: dict, train: dict) -> str:
+    """The ``policy`` section of docs/benchmarks.md."""
+    return f"""## Policy: teleop_lstm inference rate and BC training throughput
 
 Machine: {machine()}; PyTorch {torch.__version__}. Inference pinned to CPU {cpu}, one torch thread;
 training on {train["threads"]} torch thread(s), one per CPU the process may use. Command:
@@ -481,17 +506,16 @@ weights from memory), the deviation of the int8 actions from the fp32 ones over 
 rollout (numpy observation → preprocessor → `select_action` → postprocessor → numpy). Targets:
 ≥ 2,000 Hz for `select_action` at the default size; the paper reports > 500 Hz.
 
-{infer_table}
+{_infer_table(rows, ctrl)}
 
 BC training at the default size (window {train["window"]} frames + 1 action, batch
 {train["batch_size"]}, AdamW, gradient clipping), {train["steps"]} steps over the synthetic
 dataset (contract features) through LeRobot's DataLoader and the preprocessor:
 
-{train_table}
+{_train_table(train)}
 
-{reading}
+{_reading(rows["default"], args.window)}
 """
-    write_section("policy", body)
 
 
 if __name__ == "__main__":

@@ -43,7 +43,6 @@ an input folder without episode files).
 """
 
 
-# long: the argparse table of convert-sessions, one add_argument per option
 def convert_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="convert-sessions",
@@ -51,6 +50,16 @@ def convert_parser() -> argparse.ArgumentParser:
         epilog=CONVERT_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_dataset_options(p)
+    _add_selection_options(p)
+    _add_resampling_options(p)
+    _add_run_options(p)
+    return p
+
+
+def _add_dataset_options(p: argparse.ArgumentParser) -> None:
+    """convert-sessions' inputs and the dataset: folder, repo id, frame rate, append or
+    overwrite."""
     p.add_argument(
         "inputs",
         nargs="+",
@@ -88,6 +97,10 @@ def convert_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="rebuild the dataset at --root from these recordings",
     )
+
+
+def _add_selection_options(p: argparse.ArgumentParser) -> None:
+    """Which episodes beyond the saved ones are converted."""
     p.add_argument(
         "--include-failed",
         action="store_true",
@@ -98,6 +111,10 @@ def convert_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also convert episodes recovered after a crash",
     )
+
+
+def _add_resampling_options(p: argparse.ArgumentParser) -> None:
+    """Gaps bridged and pieces kept when resampling onto the dataset grid."""
     p.add_argument(
         "--max-gap",
         type=positive_float("time in s"),
@@ -113,6 +130,10 @@ def convert_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="drop pieces shorter than this after a split (default: 1.0 s)",
     )
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """Bad files, the writer, the action source and the output."""
     p.add_argument(
         "--skip-bad",
         action="store_true",
@@ -140,7 +161,6 @@ def convert_parser() -> argparse.ArgumentParser:
         help="no progress bar (it is shown only when stderr is a terminal)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors and the summary")
-    return p
 
 
 def _quiet_video_probe() -> None:

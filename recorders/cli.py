@@ -50,7 +50,6 @@ def _fail(prog: str, message: str, code: int) -> int:
 
 
 # ----------------------------------------------------------------------------- record-session
-# long: the argparse table of record-session, one add_argument per option
 def build_record_parser() -> argparse.ArgumentParser:
     """The ``record-session`` argument parser."""
     p = argparse.ArgumentParser(
@@ -59,6 +58,18 @@ def build_record_parser() -> argparse.ArgumentParser:
         epilog=RECORD_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_session_options(p)
+    _add_control_options(p)
+    _add_pacing_options(p)
+    _add_recorder_options(p.add_argument_group("recorder"))
+    _add_robot_options(p.add_argument_group("robot (see docs/robot.md)"))
+    _add_webxr_options(p.add_argument_group("webxr (with --input webxr; see docs/webxr.md)"))
+    p.add_argument("--verbose", action="store_true", help="show the safety layer's warnings")
+    return p
+
+
+def _add_session_options(p: argparse.ArgumentParser) -> None:
+    """record-session's task, episode count and output folder."""
     p.add_argument(
         "--task", default="pick_place", help=f"one of {', '.join(TASKS)} (default: pick_place)"
     )
@@ -72,6 +83,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="output folder, created if missing (default: recordings/)",
     )
+
+
+def _add_control_options(p: argparse.ArgumentParser) -> None:
+    """Who drives: the controller, the DAgger expert and its share, the input, the force."""
     p.add_argument(
         "--controller",
         default="ik",
@@ -114,6 +129,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         "at the (i mod count)-th, with the force profile evaluate --force draws for that level "
         "and seed (default: 0)",
     )
+
+
+def _add_pacing_options(p: argparse.ArgumentParser) -> None:
+    """The seeds, wall-clock pacing and the viewer."""
     p.add_argument(
         "--seed", type=nonneg_int, default=0, help="episode i uses seed SEED+i (default: 0)"
     )
@@ -125,7 +144,10 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--viewer", action="store_true", help="show MuJoCo's passive viewer (needs a display)"
     )
-    g = p.add_argument_group("recorder")
+
+
+def _add_recorder_options(g: argparse._ArgumentGroup) -> None:
+    """The ``recorder`` group: queue, flushing, free space, status lines, recovery."""
     g.add_argument(
         "--queue-size",
         type=positive_int,
@@ -162,7 +184,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave .part files of earlier crashes alone (default: recover them first)",
     )
-    r = p.add_argument_group("robot (see docs/robot.md)")
+
+
+def _add_robot_options(r: argparse._ArgumentGroup) -> None:
+    """The ``robot`` group: sim or DDS, and the DDS link."""
     r.add_argument(
         "--robot",
         default="sim",
@@ -188,7 +213,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --robot dds: publish nothing; log each command that would have been sent",
     )
-    w = p.add_argument_group("webxr (with --input webxr; see docs/webxr.md)")
+
+
+def _add_webxr_options(w: argparse._ArgumentGroup) -> None:
+    """The ``webxr`` group: where the page is served and its certificate."""
     w.add_argument(
         "--host",
         metavar="ADDR",
@@ -205,8 +233,6 @@ def build_record_parser() -> argparse.ArgumentParser:
         help="where the self-signed certificate is made once and kept "
         "(default: ~/.config/g1-teleop/webxr)",
     )
-    p.add_argument("--verbose", action="store_true", help="show the safety layer's warnings")
-    return p
 
 
 def _port(text: str) -> int:

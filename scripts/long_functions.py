@@ -1,6 +1,6 @@
-"""List the functions longer than a limit (default 80 lines) in the pipeline packages.
+"""List the functions longer than a limit (default 80 lines) in the project's packages.
 
-    uv run python scripts/long_functions.py                 # recorders/ conversions/ teleop_data/
+    uv run python scripts/long_functions.py                 # every package (PACKAGES)
     uv run python scripts/long_functions.py --limit 60 recorders
 
 Lines are counted from the ``def`` line (decorators excluded) to the function's last line,
@@ -18,7 +18,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("recorders", "conversions", "teleop_data")
+PACKAGES = (
+    "teleop_data",
+    "recorders",
+    "conversions",
+    "policies",
+    "finetune",
+    "reporting",
+    "benchmarks",
+    "scripts",
+)
+"""Every package of the project (the policy plugin's sources under ``policies/`` included)."""
 REASON_TAG = "# long:"
 
 

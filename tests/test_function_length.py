@@ -1,6 +1,7 @@
-"""No function over 80 lines in recorders/, conversions/, teleop_data/ without a stated reason
-(issue #15), by ``scripts/long_functions.py``'s scan: split a long function into named steps,
-or state the reason with a ``# long: <reason>`` comment on its ``def`` line."""
+"""No function over 80 lines in any package of the project (``scripts/long_functions.py``'s
+PACKAGES: teleop_data, recorders, conversions, policies, finetune, reporting, benchmarks,
+scripts) without a stated reason (issues #15, #24), by that script's scan: split a long function
+into named steps, or state the reason with a ``# long: <reason>`` comment on its ``def`` line."""
 
 from __future__ import annotations
 
@@ -27,6 +28,17 @@ def test_no_function_over_80_lines_without_a_reason() -> None:
     assert not unexplained, (
         f"split these into named steps, or state why with `# long: …`: {unexplained}"
     )
+
+
+def test_the_scan_covers_every_package() -> None:
+    """Every top-level folder holding Python sources is scanned (tests/ and docs/ aside)."""
+    mod = _scan_module()
+    folders = {
+        d.name
+        for d in ROOT.iterdir()
+        if d.is_dir() and not d.name.startswith(".") and next(d.rglob("*.py"), None) is not None
+    }
+    assert folders - {"tests", "docs"} == set(mod.PACKAGES)
 
 
 def test_the_scan_finds_a_long_function(tmp_path) -> None:

@@ -203,6 +203,13 @@ class TeleopLSTMConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        self._check_sizes()
+        self._check_choices()
+        self._check_flags_and_scales()
+        self._check_schedule_and_normalisation()
+
+    def _check_sizes(self) -> None:
+        """History, windows, LSTM and layer sizes."""
         for name in ("history", "train_window", "lstm_hidden", "lstm_layers"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -221,6 +228,9 @@ class TeleopLSTMConfig(PreTrainedConfig):
                 f"TeleopLSTMConfig.head_dims must be a list of sizes ≥ 1 (may be empty), "
                 f"got {self.head_dims!r}"
             )
+
+    def _check_choices(self) -> None:
+        """The named choices (activation, core, inference dtype, action mode)."""
         if self.activation not in ACTIVATIONS:
             raise ValueError(
                 f"TeleopLSTMConfig.activation must be one of {', '.join(ACTIVATIONS)}, "
@@ -245,6 +255,9 @@ class TeleopLSTMConfig(PreTrainedConfig):
                 "TeleopLSTMConfig.action_mode='ik_residual' adds the output to observation.ik: "
                 "set ik_input=true too (--policy.ik_input=true)"
             )
+
+    def _check_flags_and_scales(self) -> None:
+        """The input flags, the positive scales and the non-negative weights."""
         for name in (
             "prev_action_input",
             "fast_windows",
@@ -278,6 +291,9 @@ class TeleopLSTMConfig(PreTrainedConfig):
             raise ValueError(
                 f"TeleopLSTMConfig.log_std_init must be in [-10, 2], got {self.log_std_init!r}"
             )
+
+    def _check_schedule_and_normalisation(self) -> None:
+        """The learning-rate schedule's steps and the state/action normalisation modes."""
         for name in ("scheduler_warmup_steps", "scheduler_decay_steps"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
