@@ -29,6 +29,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine, pin_one_core, write_section  # noqa: E402
+from conversions.dataset_writer import DatasetWriter
+from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
 
 TARGET = 100.0
 HEAD = (
@@ -61,9 +63,6 @@ def read_and_resample(files: list[Path]) -> tuple[float, list]:
 
 def write_only(pieces: list, root: Path) -> float:
     """s for the direct writer alone to write these pieces: create, add each, finalize."""
-    from conversions.dataset_writer import DatasetWriter
-    from conversions.features import ROBOT_TYPE, dataset_features, task_prompt
-
     prompt = task_prompt("pick_place")
     t0 = time.perf_counter()
     w = DatasetWriter.create(root, "local/bench", 50, dataset_features(), ROBOT_TYPE)

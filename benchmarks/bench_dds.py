@@ -31,6 +31,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine, write_section  # noqa: E402
+from teleop_data.metrics import EpisodeTrace, episode_metrics
+from teleop_data.operators import make_operator
+from teleop_data.sim import TeleopSim
 
 TASKS = ("pick_place", "door", "bimanual_insert")
 
@@ -80,7 +83,6 @@ def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list
     """One DDS episode against a fresh sim robot process: (metrics, wire latencies s, steps)."""
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
-    from teleop_data.operators import make_operator
     from teleop_data.robot_dds.backend import DdsRobot
     from teleop_data.robot_dds.transport import DdsConfig
 
@@ -121,8 +123,6 @@ def joint_error(recs: list) -> float:
 
 def tracking(recs: list) -> tuple[float, float]:
     """Mean palm tracking error (cm) over the engaged ticks, and :func:`joint_error`."""
-    from teleop_data.metrics import EpisodeTrace, episode_metrics
-
     trace = EpisodeTrace(
         dt=0.02,
         q=[r.q for r in recs],
@@ -141,8 +141,6 @@ def tracking(recs: list) -> tuple[float, float]:
 def sim_episode(task: str, seed: int, max_ticks: int) -> tuple[float, float]:
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
-    from teleop_data.operators import make_operator
-    from teleop_data.sim import TeleopSim
 
     loop = TeleopLoop(TeleopSim(task), make_controller("ik"), make_operator(task))
     return tracking(run_ticks(loop, seed, max_ticks))

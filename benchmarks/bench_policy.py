@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from benchmarks.common import machine, pin_one_core, write_section
+from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
 
 TARGET_HZ = 2000
 SMALL = {
@@ -154,7 +155,6 @@ def bench_select_action(cfg, calls: int, warmup: int, window: int) -> dict:
 
 def bench_controller(ckpt: Path, calls: int, warmup: int, inference_dtype: str) -> dict:
     """PolicyController.act median (µs, Hz) on a contract Observation."""
-    from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
     from teleop_data.controllers import PolicyController
 
     ctrl = PolicyController(ckpt, inference_dtype=inference_dtype)
@@ -203,8 +203,6 @@ def bench_loaded(ckpt: Path, calls: int, warmup: int) -> dict:
 
 def bench_controller_obj(ctrl, calls: int, warmup: int) -> float:
     """Median seconds of ``ctrl.act`` on a contract Observation."""
-    from teleop_data.contract import Observation, pack_state, pack_task, pack_vr
-
     q0 = np.zeros(14)
     ctrl.reset(q0)
     obs = Observation(

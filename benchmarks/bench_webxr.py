@@ -31,6 +31,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine, write_section  # noqa: E402
+from recorders.webxr.client import PageClient, hand
+from teleop_data.robot import CONTROL_DT
+from teleop_data.sim import TeleopSim
 
 
 class TimedController:
@@ -53,8 +56,6 @@ class TimedController:
 
 
 def client_thread(url: str, cafile: Path, rate_hz: float, stop: threading.Event) -> None:
-    from recorders.webxr.client import PageClient, hand
-
     period = 1.0 / rate_hz
     with PageClient(url, cafile) as c:
         t0 = time.monotonic()
@@ -75,8 +76,6 @@ def run(seconds: float, jitter_delay_s: float, rate_hz: float) -> dict:
     from recorders.webxr import WebXRConfig, WebXRInput
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
-    from teleop_data.robot import CONTROL_DT
-    from teleop_data.sim import TeleopSim
 
     logging.getLogger("teleop_data.safety").setLevel(logging.ERROR)
     with tempfile.TemporaryDirectory() as tmp:

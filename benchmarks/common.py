@@ -8,6 +8,7 @@ import platform
 import re
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
@@ -33,7 +34,6 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    import mujoco
 
     return (
         f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "

@@ -36,6 +36,7 @@ than ``min_piece_s`` are dropped, each with a message.
 from __future__ import annotations
 
 import functools
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -65,6 +66,8 @@ from teleop_data.contract import (
 from teleop_data.dob import DisturbanceFeature
 from teleop_data.hand_kinematics import HandKinematics
 from teleop_data.ik import ArmIK
+from teleop_data.robot import PDGains
+from teleop_data.tasks import make_task
 
 ACTION_SOURCES = ("executed", "expert")
 """Where ``action`` comes from: ``executed`` (what the PD received) or ``expert`` (the labels)."""
@@ -160,8 +163,6 @@ def episode_dynamics(rec: EpisodeRecording) -> tuple[np.ndarray, str]:
     ``recorded`` (an episode metadata entry ``dynamics``, a JSON object of those names) or
     ``nominal`` (no randomisation recorded: unit scales, zero latency and noise, the door
     resistance from the layout, the task's object mass; kp/kd scales from the recorded gains)."""
-    import json
-
     raw = rec.info.episode.get("dynamics")
     if raw:
         try:
@@ -173,9 +174,6 @@ def episode_dynamics(rec: EpisodeRecording) -> tuple[np.ndarray, str]:
                 "episode metadata 'dynamics' must be a JSON object with "
                 f"{', '.join(DYNAMICS_PARAMS)} ({e})",
             ) from e
-    from teleop_data.robot import PDGains
-    from teleop_data.tasks import make_task
-
     nominal = PDGains()
     scales = []
     try:

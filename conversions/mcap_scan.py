@@ -13,6 +13,7 @@ through ``mcap``'s reader instead. A test checks that all paths give the same me
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
@@ -86,8 +87,6 @@ def _chunk_records(buf: memoryview, index: ChunkIndex) -> bytes:
 
 def summary(data: bytes):
     """The file's MCAP summary (``mcap.records.Summary``, or None when it has none)."""
-    import io
-
     return make_reader(io.BytesIO(data)).get_summary()
 
 
@@ -168,8 +167,6 @@ def iter_messages(data: bytes, topics: list[str], file_summary=None) -> Iterator
 
 
 def _fallback(data: bytes, topics: list[str]) -> Iterator[RawMessage]:
-    import io
-
     reader = make_reader(io.BytesIO(data), validate_crcs=True)
     for schema, channel, m in reader.iter_messages(topics=topics, log_time_order=False):
         yield RawMessage(

@@ -13,6 +13,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from tqdm import tqdm
+
 
 class Progress:
     """A tqdm bar over ``total`` episode files when ``enabled`` (else every call is a no-op).
@@ -22,8 +24,6 @@ class Progress:
         self.enabled = enabled
         self._bar = None
         if enabled:
-            from tqdm import tqdm
-
             self._bar = tqdm(
                 total=total,
                 desc="loading LeRobot",
@@ -51,7 +51,6 @@ class Progress:
         """``say``, printing above the bar while it is shown."""
         if self._bar is None:
             return say
-        from tqdm import tqdm
 
         def write(msg: str) -> None:
             with tqdm.external_write_mode(file=sys.stderr):

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from conversions.errors import ConversionError, RecordingError
+from conversions.lerobot_io import VIDEO_BACKEND
 from teleop_data.contract import (
     ACTION,
     OBS_ENV,
@@ -27,6 +28,7 @@ from teleop_data.contract import (
 from teleop_data.episode_view import SIDES, EpisodeView, blueprint, log_view
 from teleop_data.kinematics import BodyPoses, SceneKinematics, world_poses_from_tf
 from teleop_data.schemas import FRAME_TORSO
+from teleop_data.sim import TeleopSim
 
 APP_ID = "g1_teleop_inspect"
 
@@ -53,8 +55,6 @@ class InspectConfig:
 
 # ----------------------------------------------------------------------------- sources
 def _visual_model(task: str):
-    from teleop_data.sim import TeleopSim
-
     return TeleopSim(task, visual=True).model
 
 
@@ -176,7 +176,6 @@ def _read_dataset_episode(root: Path, episode: int, repo_id: str | None) -> _Dat
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from conversions.dataset import load_provenance
-    from conversions.lerobot_io import VIDEO_BACKEND
 
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():

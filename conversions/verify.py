@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from conversions.errors import ConversionError
+from teleop_data.fileio import FileProblem, read_json
 
 TODO = "rebuild it with --overwrite from its recordings, or choose another --root"
 
@@ -35,8 +36,6 @@ def verify_existing(root: Path) -> None:
     """:func:`verify_dataset` of the dataset at ``root`` when there is one (its
     ``meta/info.json`` read here): what ``convert-sessions --append`` runs first, before
     LeRobot is even imported."""
-    from teleop_data.fileio import FileProblem, read_json
-
     if not (root / "meta" / "info.json").is_file():
         return
     try:

@@ -34,6 +34,7 @@ from typing import Any
 
 import torch
 
+from finetune.config import FinetuneConfig
 from teleop_data.fileio import (
     FileProblem,
     atomic_write,
@@ -78,8 +79,6 @@ def check_checkpoint(folder: Path, todo: str = "") -> None:
     """Every file of checkpoint ``folder`` from its header, within a second: the actor folder,
     ``ppo_state.pt`` (a complete archive), ``train_state.json`` and ``finetune_config.json``
     (FileProblem naming the first damaged file)."""
-    from finetune.config import FinetuneConfig
-
     check_pretrained(folder / "pretrained_model", todo)
     check_torch_file(folder / "ppo_state.pt", todo)
     ts_path = folder / "train_state.json"

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleop_data.loop import InputSource
+from teleop_data.operators import make_operator
 from teleop_data.vr_input import EVENT_BUTTONS, LEFT_BUTTONS, ControllerFrame
 
 INPUTS: tuple[str, ...] = ("scripted", "webxr")
@@ -52,7 +53,6 @@ def make_input(spec: str, task: str, **options) -> InputBinding:
     if spec == "scripted":
         if options:
             raise ValueError(f"input 'scripted' takes no options, got {sorted(options)}")
-        from teleop_data.operators import make_operator
 
         op = make_operator(task)
         return InputBinding("scripted", op, human=False, config=dataclasses.asdict(op.config))

@@ -10,6 +10,7 @@ lose the episode's meaning.
 
 from __future__ import annotations
 
+import errno
 import multiprocessing as mp
 import os
 import pickle
@@ -55,7 +56,6 @@ class RecorderError(RuntimeError):
 
 def _out_of_resources(what: str, e: OSError) -> RecorderError:
     """A RecorderError for a start-up step that found no file descriptor (or memory) left."""
-    import errno
     import resource
 
     hint = "free shared memory (/dev/shm) or lower --queue-size"

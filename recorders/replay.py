@@ -12,10 +12,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from recorders.reading import iter_messages, read_metadata
+from recorders.viewer import ViewerMirror
+from teleop_data.contract import Observation, pack_hand, pack_state
+from teleop_data.forces import ForceConfig
+from teleop_data.robot import ARM_JOINTS, CONTROL_DT, PDGains, model_hash
 from teleop_data.schemas import METADATA_EPISODE, TOPIC_MUJOCO_STATE, TOPIC_TICK
+from teleop_data.sim import TeleopSim
 
 DEFAULT_TOLERANCE_RAD = 1e-6
 
@@ -60,10 +66,6 @@ class ReplayReport:
 
 def build_scene(episode_meta: dict[str, str]):
     """The TeleopSim an episode was recorded with, from its ``episode`` metadata."""
-    from teleop_data.forces import ForceConfig
-    from teleop_data.robot import PDGains
-    from teleop_data.sim import TeleopSim
-
     try:
         force = json.loads(episode_meta["force"])
         force["hold_s"] = tuple(force["hold_s"])
@@ -94,10 +96,6 @@ class _Loaded:
 def _load(path: Path) -> _Loaded:
     """Read ``path``, rebuild its scene, reset it with the seed and set the recorded initial
     MujocoState (ReplayError when the file cannot be replayed)."""
-    import mujoco
-
-    from teleop_data.robot import model_hash
-
     path = Path(path)
     if path.name.endswith(".part"):
         raise ReplayError(f"{path.name} is unfinished: run recover-session on its folder first")
@@ -149,7 +147,6 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
     Returns the expert's joint targets (n, 14) rad and τ_ff (n, 14) N·m, and the largest
     |re-simulated − recorded| ``observation.state`` (the check that the states agree). Stops
     at the first missing tick."""
-    from teleop_data.contract import Observation, pack_hand, pack_state
     from teleop_data.controllers import make_controller
 
     run = _load(path)
@@ -187,10 +184,6 @@ def replay_expert_labels(path: Path, expert) -> tuple[np.ndarray, np.ndarray, fl
 
 def replay_episode(path: Path, *, viewer: bool = False, realtime: bool = False) -> ReplayReport:
     """Replay ``path`` (a finished ``.mcap``; recover a ``.part`` first) and compare."""
-    import mujoco
-
-    from teleop_data.robot import ARM_JOINTS, CONTROL_DT
-
     path = Path(path)
     run = _load(path)
     ep, sim, ticks, by_tick, spec = run.episode, run.sim, run.ticks, run.states, run.spec
@@ -200,8 +193,6 @@ def replay_episode(path: Path, *, viewer: bool = False, realtime: bool = False) 
 
     v = None
     if viewer:
-        from recorders.viewer import ViewerMirror
-
         v = ViewerMirror(ep["task"], m).open()
     idx = sim.index.qpos
     max_dev, worst_j, worst_t = 0.0, 0, 0

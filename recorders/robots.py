@@ -8,7 +8,12 @@ never imports CycloneDDS.
 from __future__ import annotations
 
 import dataclasses
+import json
+import logging
 from dataclasses import dataclass
+
+from teleop_data.robot_dds.guard import LinkSafetyConfig
+from teleop_data.sim import TeleopSim
 
 ROBOTS = ("sim", "dds")
 LINK_LOGGER = "teleop_data.robot_dds"
@@ -49,7 +54,6 @@ class RobotChoice:
         """What the episode metadata records about the robot."""
         if not self.is_robot:
             return {"robot": "sim"}
-        from teleop_data.robot_dds.guard import LinkSafetyConfig
 
         return {
             "robot": self.robot,
@@ -59,8 +63,6 @@ class RobotChoice:
 
     def make(self, task: str, gains, force):
         """The loop's robot for ``task``: a TeleopSim, or a DdsRobot on this choice's link."""
-        from teleop_data.sim import TeleopSim
-
         if not self.is_robot:
             return TeleopSim(task, gains=gains, force=force)
         from teleop_data.robot_dds.backend import DdsRobot
@@ -74,8 +76,6 @@ class RobotChoice:
 
 def _show_dry_run_log() -> None:
     """The dry run's INFO lines (what would have been sent) go to stderr."""
-    import logging
-
     log = logging.getLogger(LINK_LOGGER)
     if not log.handlers:
         handler = logging.StreamHandler()
@@ -85,6 +85,4 @@ def _show_dry_run_log() -> None:
 
 
 def _json(obj) -> str:
-    import json
-
     return json.dumps(obj, sort_keys=True, default=str)

@@ -39,13 +39,18 @@ from recorders.storage import (
     FolderLock,
     OutputDirError,
     episode_name,
+    format_mib,
     free_bytes,
     prepare_output_dir,
 )
 from recorders.viewer import ViewerMirror, display_available
 from teleop_data.contract import validate_task
+from teleop_data.forces import ForceConfig
+from teleop_data.robot import ARM_JOINTS, CONTROL_DT, PHYSICS_DT, PDGains, model_hash
+from teleop_data.safety import SafetyConfig
 from teleop_data.schemas import RECORDING_FORMAT, SCHEMA_PACKAGE, TOPIC_SCHEMAS
 from teleop_data.schemas.summary import EpisodeSummary
+from teleop_data.vr_input import ClutchConfig
 
 if TYPE_CHECKING:  # imported lazily at run time: the loop loads MuJoCo
     from teleop_data.loop import TeleopLoop, TickRecord
@@ -273,8 +278,6 @@ def _json(obj) -> str:
 
 def session_metadata() -> dict[str, str]:
     """The ``session`` metadata record: format, versions, rates, joints, conventions."""
-    from teleop_data.robot import ARM_JOINTS, CONTROL_DT, PHYSICS_DT
-
     return {
         "recording_format": RECORDING_FORMAT,
         "schema_package": SCHEMA_PACKAGE,
@@ -412,9 +415,6 @@ class RecordSession:
         recorder: Recorder,
         result: SessionResult,
     ) -> None:
-        from teleop_data.forces import ForceConfig
-        from teleop_data.robot import PDGains
-
         cfg = self.config
         force = ForceConfig(magnitude_n=cfg.episode_force(0))
         gains = PDGains()
@@ -429,8 +429,6 @@ class RecordSession:
     ) -> None:
         """The loop on ``sim`` (built by :meth:`_record`) and the session's episodes."""
         from teleop_data.loop import TeleopLoop
-        from teleop_data.safety import SafetyConfig
-        from teleop_data.vr_input import ClutchConfig
 
         cfg = self.config
         force, gains = sim.force_config, sim.gains
@@ -533,15 +531,11 @@ class RecordSession:
         if not self.config.robot.is_robot:
             return False
         run.silent_ticks = 0 if rec.frames else run.silent_ticks + 1
-        from teleop_data.robot import CONTROL_DT
 
         return run.silent_ticks * CONTROL_DT >= INPUT_LOSS_S - 1e-9
 
     def _begin_episode(self, ctx: EpisodeContext, k: int, index: int) -> _EpisodeRun:
         """Reset the loop with the episode's seed and open its file (metadata, model, state)."""
-        from teleop_data.forces import ForceConfig
-        from teleop_data.robot import CONTROL_DT, model_hash
-
         cfg = self.config
         seed = cfg.seed + k
         started_at = utc_now()
@@ -613,7 +607,6 @@ class RecordSession:
         free_floor = int(self.config.min_free_mb * 2**20) // 4
         if free_bytes(ctx.out) >= free_floor:
             return True
-        from recorders.storage import format_mib
 
         self._stop = "low disk space"
         self.status.message(f"stopping: less than {format_mib(free_floor)} free in {ctx.out}")

@@ -12,6 +12,8 @@ import os
 
 import mujoco
 
+from teleop_data.sim import TeleopSim
+
 
 def display_available() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -21,8 +23,6 @@ class ViewerMirror:
     """The visual model of ``task`` kept in the pose of a simulated ``MjData``."""
 
     def __init__(self, task: str, model: mujoco.MjModel) -> None:
-        from teleop_data.sim import TeleopSim
-
         self.model = TeleopSim(task, visual=True).model
         self.data = mujoco.MjData(self.model)
         for name in ("nq", "nv", "nmocap"):

@@ -14,8 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
+from reporting.figures import _pyplot, _save
 from teleop_data.episode_view import EpisodeView, log_view, tracking_cm
+from teleop_data.evaluation import label_slug, quiet_safety_log, split_label
+from teleop_data.forces import ForceConfig
 from teleop_data.kinematics import BodyPoses
+from teleop_data.operators import make_operator
+from teleop_data.operators.overrides import operator_config
+from teleop_data.robot import CONTROL_DT
+from teleop_data.sim import TeleopSim
 
 SIDE_BY_SIDE_M = 1.6
 """Lateral spacing (m, along world −y) of the robots in the side-by-side recording."""
@@ -48,13 +55,7 @@ def trace_episode(
     and palm force ``force_n`` N, exactly as an ``evaluate`` cell runs it, recording every body's
     world pose and the loop's per-tick values (visual model: same physics, meshes for viewing)."""
     from teleop_data.controllers import make_controller
-    from teleop_data.evaluation import quiet_safety_log, split_label
-    from teleop_data.forces import ForceConfig
     from teleop_data.loop import TeleopLoop, TickRecord
-    from teleop_data.operators import make_operator
-    from teleop_data.operators.overrides import operator_config
-    from teleop_data.robot import CONTROL_DT
-    from teleop_data.sim import TeleopSim
 
     label, spec = split_label(controller)
     with quiet_safety_log():
@@ -137,8 +138,6 @@ def _pack(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
 def tracking_figure(episodes: list[TracedEpisode], out: Path, title: str | None = None) -> Path:
     """The tracking error of each engaged hand over time, one line per controller (solid: left
     hand, dashed: right), and the palm force magnitude below. Writes ``out`` (PNG)."""
-    from reporting.figures import _pyplot, _save
-
     plt = _pyplot()
     fig, (ax, axf) = plt.subplots(
         2, 1, figsize=(9, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
@@ -182,8 +181,6 @@ def save_side_by_side(episodes: list[TracedEpisode], path: Path, meshes: bool = 
     ``world/<label>`` shifted by ``i ·`` :data:`SIDE_BY_SIDE_M` along −y, its plots under
     ``plots/<label>``; one tracking view overlays every controller's error."""
     import rerun as rr
-
-    from teleop_data.evaluation import label_slug
 
     path = Path(path)
     if path.suffix != ".rrd":

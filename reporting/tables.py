@@ -27,6 +27,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from teleop_data.contract import TASKS
 from teleop_data.evaluation import format_mean_ci, format_number, format_success
 from teleop_data.fileio import FileProblem, read_result
 from teleop_data.metrics import mean_ci95, paired_difference, wilson_interval
@@ -75,8 +76,6 @@ class Results:
         return head + sorted(present - set(head))
 
     def tasks(self) -> list[str]:
-        from teleop_data.contract import TASKS
-
         present = {c.task for c in self.cells}
         return [t for t in TASKS if t in present] + sorted(present - set(TASKS))
 

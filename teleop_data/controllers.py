@@ -15,6 +15,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from teleop_data import policy_checkpoint as ck
 from teleop_data.contract import (
     OBS_DISTURBANCE,
     OBS_EFFORT,
@@ -254,8 +255,6 @@ class PolicyController:
         num_threads: int = 1,
         inference_dtype: str | None = None,
     ) -> None:
-        from teleop_data import policy_checkpoint as ck
-
         folder = self.check_folder(path)
         label = f"policy:{path}"
         import torch

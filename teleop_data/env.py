@@ -20,6 +20,7 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from teleop_data.contract import (
@@ -126,7 +127,6 @@ class G1TeleopEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        import mujoco
 
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.sim.model, 480, 640)

@@ -29,8 +29,15 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from teleop_data.contract import TASKS
+from teleop_data.forces import ForceConfig
+from teleop_data.metrics import TraceRecorder, aggregate, episode_metrics
+from teleop_data.operators import make_operator
+from teleop_data.operators.overrides import operator_config
+from teleop_data.robot import CONTROL_DT, menagerie_g1_xml
+from teleop_data.sim import TeleopSim
 
 # Aggregate metrics a cell reports, in table order (names as metrics.aggregate gives them).
 CELL_METRICS: tuple[str, ...] = (
@@ -155,7 +162,6 @@ class EvalConfig:
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
                 raise ValueError(f"EvalConfig.{name} must be an integer ≥ {lo}, got {v!r}")
             setattr(self, name, int(v))
-        from teleop_data.operators.overrides import operator_config
 
         try:
             operator_config(self.operator)
@@ -243,8 +249,6 @@ def run_cell(
     Raises RobotModelError when the G1 model cannot be loaded, ValueError for a bad task or
     controller, NotImplementedError for a policy controller this build cannot load.
     """
-    from teleop_data.metrics import aggregate  # lazy: see _cell_loop
-
     if episodes < 1:
         raise ValueError(f"run_cell: episodes must be ≥ 1, got {episodes}")
     t0 = time.perf_counter()
@@ -282,11 +286,7 @@ def _cell_loop(spec: str, task: str, force_n: float, operator: dict[str, Any] | 
     # Heavy imports here, so that importing this module (e.g. for the CLI's argument checks)
     # does not load MuJoCo and mink.
     from teleop_data.controllers import make_controller
-    from teleop_data.forces import ForceConfig
     from teleop_data.loop import TeleopLoop
-    from teleop_data.operators import make_operator
-    from teleop_data.operators.overrides import operator_config
-    from teleop_data.sim import TeleopSim
 
     sim = TeleopSim(task, force=ForceConfig(magnitude_n=float(force_n)))
     ctrl = make_controller(spec)
@@ -297,8 +297,6 @@ def _episode_metrics(loop, seed: int) -> dict[str, float]:
     """Run one episode of ``loop`` with ``seed``; its metrics (:func:`episode_metrics`) from
     the true sim state of every tick."""
     from teleop_data.loop import TickRecord
-    from teleop_data.metrics import TraceRecorder, episode_metrics
-    from teleop_data.robot import CONTROL_DT
 
     capacity = int(math.ceil(loop.sim.task.max_duration_s / CONTROL_DT)) + 1
     rec = TraceRecorder(CONTROL_DT, capacity=capacity)
@@ -381,7 +379,6 @@ def _check_before_running(config: EvalConfig) -> None:
     """Fail before any bar or worker: a missing robot model or an unloadable policy would
     otherwise surface only from inside the first cell (or from every worker at once)."""
     from teleop_data.controllers import make_controller
-    from teleop_data.robot import menagerie_g1_xml
 
     menagerie_g1_xml()
     for entry in config.controllers:
@@ -410,8 +407,6 @@ class _GridRun:
 
     def result(self, done: list[dict]) -> dict:
         """The run's result with the cells ``done`` (see :func:`evaluate`)."""
-        from teleop_data.operators.overrides import operator_config
-
         return {
             "config": nan_to_none(asdict(self.config)),
             "operator": nan_to_none(asdict(operator_config(self.config.operator))),
@@ -433,8 +428,6 @@ class _GridRun:
 
 def _progress_bar(config: EvalConfig, progress: bool):
     """A tqdm bar over the grid's episodes on stderr (disabled unless ``progress``)."""
-    from tqdm import tqdm
-
     names = ", ".join(split_label(c)[0] for c in config.controllers)
     return tqdm(
         total=config.n_episodes_total,

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from teleop_data.contract import DYNAMICS_NOMINAL
 from teleop_data.forces import ForceConfig, ForceProfile, apply_palm_forces, palm_force_limits
 from teleop_data.robot import (
     CONTROL_DT,
@@ -136,8 +137,6 @@ class TeleopSim:
         DYNAMICS_PARAMS`): nominal physics (no randomisation in the single-episode sim), the PD
         gain scales against :class:`PDGains`' defaults, the task's door resistance (N) and
         object mass (kg)."""
-        from teleop_data.contract import DYNAMICS_NOMINAL
-
         ref_kp, ref_kd = PDGains().arrays()
         out = dict(DYNAMICS_NOMINAL)
         out["kp_scale"] = float(np.mean(self.kp / ref_kp))

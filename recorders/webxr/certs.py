@@ -17,6 +17,8 @@ import ssl
 from dataclasses import dataclass
 from pathlib import Path
 
+from recorders.webxr.config import is_loopback
+
 CERT_NAME = "cert.pem"
 KEY_NAME = "key.pem"
 VALID_DAYS = 365
@@ -190,8 +192,6 @@ def ensure_certificate(
 ) -> CertificateInfo:
     """The certificate to serve ``host`` with: the user's ``cert``/``key`` if given (checked to
     exist), else the self-signed pair in ``cert_dir`` (made, or made again, as needed)."""
-    from recorders.webxr.config import is_loopback
-
     if cert is not None and key is not None:
         for what, p in (("certificate", cert), ("key", key)):
             if not Path(p).is_file():

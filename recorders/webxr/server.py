@@ -25,6 +25,7 @@ import hmac
 import itertools
 import logging
 import secrets
+import socket
 import ssl
 import threading
 import time
@@ -290,8 +291,6 @@ class WebXRServer:
         if h not in ("0.0.0.0", "::"):
             names.add(h.strip("[]"))
         if not is_loopback(h):
-            import socket
-
             names.update(lan_addresses())
             name = socket.gethostname().lower()
             if name:

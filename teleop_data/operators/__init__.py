@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from teleop_data.contract import validate_task
 from teleop_data.operators.base import OperatorConfig, ScriptedOperator
+from teleop_data.operators.bimanual_insert import BimanualInsertOperator
+from teleop_data.operators.door import DoorOperator
 from teleop_data.operators.pick_place import PickPlaceOperator
 
 
@@ -13,11 +15,7 @@ def make_operator(task: str, config: OperatorConfig | None = None) -> ScriptedOp
     if task == "pick_place":
         return PickPlaceOperator(config)
     if task == "door":
-        from teleop_data.operators.door import DoorOperator
-
         return DoorOperator(config)
-    from teleop_data.operators.bimanual_insert import BimanualInsertOperator
-
     return BimanualInsertOperator(config)
 
 

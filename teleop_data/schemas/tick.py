@@ -29,6 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
 
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
 from teleop_data.contract import ENV_STATE_DIM, STATE_DIM, TASK_DIM, VR_DIM
 
 SCALAR_KINDS = ("double", "uint64", "uint32", "bool")
@@ -250,8 +252,6 @@ class TickSchema:
 
     def descriptor_proto(self, name: str = "ControlTick"):
         """A ``DescriptorProto`` of the message (for building a class without protoc)."""
-        from google.protobuf import descriptor_pb2
-
         d = descriptor_pb2.DescriptorProto(name=name)
         fdp = descriptor_pb2.FieldDescriptorProto
         types = {
@@ -289,8 +289,6 @@ def message_class(schema: TickSchema = CONTROL_TICK):
 def _built_class(fields: tuple[TickField, ...]):
     """A ``ControlTick``-like class for ``fields`` in its own descriptor pool (tests of a
     table with a field the generated class does not have yet)."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
     from teleop_data.schemas.teleop.v1 import teleop_pb2 as v1
 
     schema = TickSchema(fields)
