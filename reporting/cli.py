@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from teleop_data.cli.argtypes import nonneg_float, nonneg_int
+from teleop_data.cli.argtypes import fail, nonneg_float, nonneg_int
 
 PROG = "report"
 
@@ -84,11 +84,6 @@ def _inputs(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controllers", nargs="+", metavar="LABEL", help="only these rows")
 
 
-def _fail(message: str, code: int) -> int:
-    print(f"{PROG}: error: {' '.join(message.split())}", file=sys.stderr)
-    return code
-
-
 def _write(path: Path, text: str) -> None:
     """``text`` into ``path`` atomically; a fallback file if that fails (SavedElsewhere)."""
     from teleop_data.fileio import save_text
@@ -125,15 +120,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check_outputs(args)
     except FileProblem as e:
-        return _fail(str(e), 2)
+        return fail(PROG, str(e), 2)
     try:
         return {"tables": _tables, "figures": _figures, "episode": _episode, "curve": _curve}[
             args.command
         ](args)
     except ReportError as e:
-        return _fail(str(e), 1)
+        return fail(PROG, str(e), 1)
     except OSError as e:  # a write that failed after the checks (SavedElsewhere names the copy)
-        return _fail(str(e), 1)
+        return fail(PROG, str(e), 1)
 
 
 def _tables(args: argparse.Namespace) -> int:
@@ -171,18 +166,20 @@ def _episode(args: argparse.Namespace) -> int:
     from teleop_data.operators.overrides import parse_overrides
 
     if args.task not in TASKS:
-        return _fail(f"unknown task {args.task!r}; valid: {', '.join(TASKS)}", 2)
+        return fail(PROG, f"unknown task {args.task!r}; valid: {', '.join(TASKS)}", 2)
     for entry in args.controller:
         if (err := controller_spec_error(split_label(entry)[1])) is not None:
-            return _fail(err, 2)
+            return fail(PROG, err, 2)
     if args.png is None and args.save is None:
-        return _fail("episode: nothing to write; give --png FILE.png and/or --save FILE.rrd", 2)
+        return fail(
+            PROG, "episode: nothing to write; give --png FILE.png and/or --save FILE.rrd", 2
+        )
     if args.save is not None and args.save.suffix != ".rrd":
-        return _fail(f"--save must end in .rrd, got {args.save}", 2)
+        return fail(PROG, f"--save must end in .rrd, got {args.save}", 2)
     try:
         operator = parse_overrides(args.operator)
     except ValueError as e:
-        return _fail(str(e), 2)
+        return fail(PROG, str(e), 2)
     from reporting.episode import save_side_by_side, trace_episode, tracking_figure
 
     episodes = [
@@ -215,7 +212,7 @@ def _curve(args: argparse.Namespace) -> int:
     try:
         out = learning_curve_figure(args.log, args.out, x=args.x, ys=tuple(args.y))
     except (OSError, ValueError) as e:
-        return _fail(str(e), 1)
+        return fail(PROG, str(e), 1)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -1,10 +1,19 @@
-"""argparse value types shared by the command-line tools: one-line errors that name the value."""
+"""What the command-line tools share: argparse value types (one-line errors that name the
+value) and the one-line ``PROG: error: …`` exit."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable
+
+
+def fail(prog: str, message: object, code: int) -> int:
+    """Print ``PROG: error: MESSAGE`` (whitespace folded into one line) to stderr; returns
+    ``code``, the exit status."""
+    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    return code
 
 
 def _int(text: str) -> int:
@@ -56,3 +65,14 @@ def positive_float(what: str) -> Callable[[str], float]:
         return v
 
     return parse
+
+
+def port(text: str) -> int:
+    """A TCP port, 0..65535 (0: any free one)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid port: {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")
+    return v

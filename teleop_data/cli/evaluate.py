@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from teleop_data.cli.argtypes import nonneg_float, nonneg_int, positive_int
+from teleop_data.cli.argtypes import fail, nonneg_float, nonneg_int, positive_int
 from teleop_data.contract import TASKS
 
 PROG = "evaluate"
@@ -133,11 +133,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fail(message: str, code: int) -> int:
-    print(f"{PROG}: error: {' '.join(message.split())}", file=sys.stderr)
-    return code
-
-
 def _check_outputs(args: argparse.Namespace, folder: bool) -> None:
     """Every output path proved writable before any episode runs (FileProblem otherwise)."""
     from teleop_data.fileio import check_output_dir, check_output_file
@@ -197,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return _run(args)
         except KeyboardInterrupt as e:  # before or after the episodes (_evaluate says its own)
-            return _fail(f"stopped by {signal_name(e)}", EXIT_CODES[signal_name(e)])
+            return fail(PROG, f"stopped by {signal_name(e)}", EXIT_CODES[signal_name(e)])
 
 
 def _config(args: argparse.Namespace):
@@ -238,7 +233,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.resume:
             config, kept = _resume(config, args.out)
     except ValueError as e:  # FileProblem too: a bad output path or a damaged saved result
-        return _fail(str(e), 2)
+        return fail(PROG, str(e), 2)
     if config is None:
         print(f"every controller is already in {args.out}: nothing to run", file=sys.stderr)
         return 0
@@ -284,7 +279,7 @@ class _Writes:
             self.failed += 1
             if not isinstance(e, SavedElsewhere):
                 e = OSError(f"cannot write {path} ({e.strerror or e}), nor a fallback file")
-            _fail(str(e), 1)
+            fail(PROG, str(e), 1)
             return
         self.written.append(path)
         print(f"wrote {path}", file=sys.stderr)
@@ -321,7 +316,7 @@ def _evaluate(
         else:
             result = evaluate(config, **kwargs)
     except (RobotModelError, NotImplementedError, OSError) as e:  # OSError: policy:PATH
-        raise SystemExit(_fail(str(e), 1)) from None
+        raise SystemExit(fail(PROG, str(e), 1)) from None
     except KeyboardInterrupt as e:
         from teleop_data.cli.signals import EXIT_CODES, signal_name
 
@@ -329,7 +324,7 @@ def _evaluate(
         again = "; the same command with --resume runs only the others"
         what = f"kept {kept}{again}" if kept else "nothing was written"
         name = signal_name(e)
-        raise SystemExit(_fail(f"stopped by {name}; {what}", EXIT_CODES[name])) from None
+        raise SystemExit(fail(PROG, f"stopped by {name}; {what}", EXIT_CODES[name])) from None
     return result, time.perf_counter() - t0
 
 
