@@ -11,7 +11,14 @@ import re
 import sys
 from pathlib import Path
 
-from teleop_data.cli.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
+from teleop_data.cli.argtypes import (
+    fail,
+    nonneg_float,
+    nonneg_int,
+    port,
+    positive_float,
+    positive_int,
+)
 from teleop_data.contract import TASKS
 
 RECORD_DESCRIPTION = """\
@@ -42,11 +49,6 @@ Offline, set MENAGERIE_ROOT to a folder holding unitree_g1/ (CI: ../shared/menag
 Exit status: 0 done, 1 runtime failure (robot model, robot link, writer, disk), 2 bad arguments
 or output folder, 130 interrupted by SIGINT, 143 by SIGTERM.
 """
-
-
-def _fail(prog: str, message: str, code: int) -> int:
-    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
-    return code
 
 
 # ----------------------------------------------------------------------------- record-session
@@ -223,7 +225,7 @@ def _add_webxr_options(w: argparse._ArgumentGroup) -> None:
         help="interface to serve the page on (default: 127.0.0.1); anything else, e.g. 0.0.0.0 "
         "for the LAN, requires the random token in the printed URL",
     )
-    w.add_argument("--port", type=_port, metavar="PORT", help="HTTPS port (default: 8443; 0: any)")
+    w.add_argument("--port", type=port, metavar="PORT", help="HTTPS port (default: 8443; 0: any)")
     w.add_argument("--cert", type=Path, metavar="PEM", help="your own TLS certificate (with --key)")
     w.add_argument("--key", type=Path, metavar="PEM", help="its private key (with --cert)")
     w.add_argument(
@@ -233,16 +235,6 @@ def _add_webxr_options(w: argparse._ArgumentGroup) -> None:
         help="where the self-signed certificate is made once and kept "
         "(default: ~/.config/g1-teleop/webxr)",
     )
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid port: {text!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")
-    return v
 
 
 def _webxr_options(args: argparse.Namespace) -> dict:
@@ -300,23 +292,23 @@ def record_main(argv: list[str] | None = None) -> int:
     except (ValueError, OutputDirError) as e:
         # WebXRConfig names its fields: say the flags instead.
         text = re.sub(r"WebXRConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(e))
-        return _fail(prog, text, 2)
+        return fail(prog, text, 2)
     from recorders.robots import RobotChoice
 
     try:
         robot = RobotChoice(args.robot, args.domain, args.interface, args.dry_run)
     except ValueError as e:
-        return _fail(prog, str(e).removeprefix("RobotChoice: ").removeprefix("RobotChoice."), 2)
+        return fail(prog, str(e).removeprefix("RobotChoice: ").removeprefix("RobotChoice."), 2)
     try:  # MuJoCo's import runs a subprocess: no file descriptor left is one line too
         from recorders.recorder import RecorderError
         from recorders.session import RecordSession, SessionError
     except OSError as e:
-        return _fail(prog, f"cannot start: {e.strerror or e}; raise the open-file limit", 1)
+        return fail(prog, f"cannot start: {e.strerror or e}; raise the open-file limit", 1)
 
     try:
         config = _session_config(args, input_options, robot)
     except ValueError as e:
-        return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
+        return fail(prog, str(e).removeprefix("SessionConfig."), 2)
     from teleop_data.robot import RobotModelError
     from teleop_data.robot_dds.errors import RobotLinkError
 
@@ -324,16 +316,14 @@ def record_main(argv: list[str] | None = None) -> int:
     try:
         result = session.run()
     except (OutputDirError, SessionError, ValueError, NotImplementedError) as e:
-        return _fail(prog, str(e), 2)
+        return fail(prog, str(e), 2)
     except (RecorderError, RobotModelError, RobotLinkError, OSError) as e:
-        return _fail(prog, str(e), 1)
+        return fail(prog, str(e), 1)
     except KeyboardInterrupt as e:
         # e.g. stopped while waiting for the operator (no episode file open yet), or twice
         name = session.stop_request or getattr(e, "signal_name", None)
         code = 143 if name == "SIGTERM" else 130
-        return _fail(
-            prog, "interrupted; an unfinished episode is recovered at the next start", code
-        )
+        return fail(prog, "interrupted; an unfinished episode is recovered at the next start", code)
     saved = sum(e.outcome == "save" for e in result.episodes)
     print(
         f"{len(result.episodes)} episode(s) in {config.out} ({saved} saved)"
@@ -373,7 +363,7 @@ def recover_main(argv: list[str] | None = None) -> int:
 
     folder: Path = args.dir
     if not folder.is_dir():
-        return _fail(prog, f"{folder} is not a folder", 2)
+        return fail(prog, f"{folder} is not a folder", 2)
     try:
         with FolderLock(folder):
             manifest = Manifest.rebuild(folder) if args.rebuild_manifest else Manifest.load(folder)
@@ -383,9 +373,9 @@ def recover_main(argv: list[str] | None = None) -> int:
             if args.rebuild_manifest:
                 manifest.save()
     except OutputDirError as e:
-        return _fail(prog, str(e), 2)
+        return fail(prog, str(e), 2)
     except Exception as e:
-        return _fail(prog, f"{type(e).__name__}: {e}", 1)
+        return fail(prog, f"{type(e).__name__}: {e}", 1)
     for r in results:
         print(r.describe())
     if not results:
@@ -423,18 +413,18 @@ def replay_main(argv: list[str] | None = None) -> int:
     prog = "replay-session"
     args = build_replay_parser().parse_args(argv)
     if not args.file.is_file():
-        return _fail(prog, f"{args.file} is not a file", 2)
+        return fail(prog, f"{args.file} is not a file", 2)
     if args.viewer and not display_available():
-        return _fail(prog, "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset)", 2)
+        return fail(prog, "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset)", 2)
     from recorders.replay import ReplayError, replay_episode
     from teleop_data.robot import RobotModelError
 
     try:
         report = replay_episode(args.file, viewer=args.viewer, realtime=args.realtime)
     except (ReplayError, ValueError) as e:
-        return _fail(prog, str(e), 2)
+        return fail(prog, str(e), 2)
     except RobotModelError as e:
-        return _fail(prog, str(e), 1)
+        return fail(prog, str(e), 1)
     print(report.describe(args.tolerance))
     return 0 if report.ok(args.tolerance) else 1
 
