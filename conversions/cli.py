@@ -163,15 +163,6 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors and the summary")
 
 
-def _quiet_video_probe() -> None:
-    """LeRobot's torchcodec probe (no FFmpeg libraries here; no dataset holds video) as one log
-    line instead of a dozen tracebacks: the filter the policy plugin installs for
-    ``lerobot-train``, installed before LeRobot is imported."""
-    from lerobot_policy_teleop_lstm.video_probe import quiet
-
-    quiet()
-
-
 def convert_main(argv: list[str] | None = None) -> int:
     """``convert-sessions``: see ``convert-sessions --help``."""
     args = convert_parser().parse_args(argv)
@@ -195,7 +186,6 @@ def convert_main(argv: list[str] | None = None) -> int:
         print(f"convert-sessions: {e}", file=sys.stderr)
         return EXIT_FAILED
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
-    _quiet_video_probe()
     from conversions.dataset import ConvertConfig, convert_sessions
     from conversions.errors import ConversionError, NoInputError
     from conversions.frames import ResampleConfig
@@ -308,7 +298,6 @@ def inspect_main(argv: list[str] | None = None) -> int:
     """``inspect-episode``: see ``inspect-episode --help``."""
     args = inspect_parser().parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    _quiet_video_probe()
     from conversions.errors import ConversionError
     from conversions.rerun_view import InspectConfig, inspect_episode
 

@@ -96,7 +96,8 @@ ENTRY_POINTS: dict[str, str] = {
 """Command-line entry points, which defer their stage so that they answer fast."""
 
 DEFERRED_DEBT: dict[str, int] = {}
-"""File → deferred imports of light modules still to be hoisted (filled in below)."""
+"""File → deferred imports of light modules still to be hoisted (none left; a file listed here
+with a count must match it exactly, so the list only shrinks)."""
 
 
 @dataclass
