@@ -28,7 +28,7 @@ from teleop_data.contract import (
 from teleop_data.episode_view import SIDES, EpisodeView, blueprint, log_view
 from teleop_data.kinematics import BodyPoses, SceneKinematics, world_poses_from_tf
 from teleop_data.schemas import FRAME_TORSO
-from teleop_data.sim import TeleopSim
+from teleop_data.sim import scene_model
 
 APP_ID = "g1_teleop_inspect"
 
@@ -54,10 +54,6 @@ class InspectConfig:
 
 
 # ----------------------------------------------------------------------------- sources
-def _visual_model(task: str):
-    return TeleopSim(task, visual=True).model
-
-
 def view_from_mcap(path: Path) -> EpisodeView:
     """An :class:`EpisodeView` of a recorded episode: body poses from ``/tf``."""
     from conversions.recording import read_episode
@@ -114,7 +110,7 @@ def view_from_mcap(path: Path) -> EpisodeView:
         force_origin=origin,
         engaged=t.engaged[ti],
         events=events,
-        model=_visual_model(info.task),
+        model=scene_model(info.task, visual=True),
     )
 
 

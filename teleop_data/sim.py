@@ -52,6 +52,14 @@ class SceneState:
     objects: ObjectView = field(default_factory=ObjectView)
 
 
+def scene_model(task: str, *, visual: bool = False) -> mujoco.MjModel:
+    """The compiled model of ``task``'s scene (default PD gains), as :class:`TeleopSim` builds
+    it, without the simulation around it (a viewer needs only the geometry)."""
+    spec = build_robot_spec(visual=visual, gains=PDGains())
+    make_task(task).add_to_spec(spec)
+    return spec.compile()
+
+
 class TeleopSim:
     """A G1 upper-body scene for one task.
 
