@@ -43,7 +43,6 @@ an input folder without episode files).
 """
 
 
-# long: the argparse table of convert-sessions, one add_argument per option
 def convert_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="convert-sessions",
@@ -51,6 +50,16 @@ def convert_parser() -> argparse.ArgumentParser:
         epilog=CONVERT_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_dataset_options(p)
+    _add_selection_options(p)
+    _add_resampling_options(p)
+    _add_run_options(p)
+    return p
+
+
+def _add_dataset_options(p: argparse.ArgumentParser) -> None:
+    """convert-sessions' inputs and the dataset: folder, repo id, frame rate, append or
+    overwrite."""
     p.add_argument(
         "inputs",
         nargs="+",
@@ -88,6 +97,10 @@ def convert_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="rebuild the dataset at --root from these recordings",
     )
+
+
+def _add_selection_options(p: argparse.ArgumentParser) -> None:
+    """Which episodes beyond the saved ones are converted."""
     p.add_argument(
         "--include-failed",
         action="store_true",
@@ -98,6 +111,10 @@ def convert_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also convert episodes recovered after a crash",
     )
+
+
+def _add_resampling_options(p: argparse.ArgumentParser) -> None:
+    """Gaps bridged and pieces kept when resampling onto the dataset grid."""
     p.add_argument(
         "--max-gap",
         type=positive_float("time in s"),
@@ -113,6 +130,10 @@ def convert_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="drop pieces shorter than this after a split (default: 1.0 s)",
     )
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """Bad files, the writer, the action source and the output."""
     p.add_argument(
         "--skip-bad",
         action="store_true",
@@ -140,16 +161,6 @@ def convert_parser() -> argparse.ArgumentParser:
         help="no progress bar (it is shown only when stderr is a terminal)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors and the summary")
-    return p
-
-
-def _quiet_video_probe() -> None:
-    """LeRobot's torchcodec probe (no FFmpeg libraries here; no dataset holds video) as one log
-    line instead of a dozen tracebacks: the filter the policy plugin installs for
-    ``lerobot-train``, installed before LeRobot is imported."""
-    from lerobot_policy_teleop_lstm.video_probe import quiet
-
-    quiet()
 
 
 def convert_main(argv: list[str] | None = None) -> int:
@@ -175,7 +186,6 @@ def convert_main(argv: list[str] | None = None) -> int:
         print(f"convert-sessions: {e}", file=sys.stderr)
         return EXIT_FAILED
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
-    _quiet_video_probe()
     from conversions.dataset import ConvertConfig, convert_sessions
     from conversions.errors import ConversionError, NoInputError
     from conversions.frames import ResampleConfig
@@ -288,7 +298,6 @@ def inspect_main(argv: list[str] | None = None) -> int:
     """``inspect-episode``: see ``inspect-episode --help``."""
     args = inspect_parser().parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    _quiet_video_probe()
     from conversions.errors import ConversionError
     from conversions.rerun_view import InspectConfig, inspect_episode
 

@@ -11,7 +11,14 @@ import re
 import sys
 from pathlib import Path
 
-from teleop_data.cli.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
+from teleop_data.cli.argtypes import (
+    fail,
+    nonneg_float,
+    nonneg_int,
+    port,
+    positive_float,
+    positive_int,
+)
 from teleop_data.contract import TASKS
 
 RECORD_DESCRIPTION = """\
@@ -44,13 +51,7 @@ or output folder, 130 interrupted by SIGINT, 143 by SIGTERM.
 """
 
 
-def _fail(prog: str, message: str, code: int) -> int:
-    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
-    return code
-
-
 # ----------------------------------------------------------------------------- record-session
-# long: the argparse table of record-session, one add_argument per option
 def build_record_parser() -> argparse.ArgumentParser:
     """The ``record-session`` argument parser."""
     p = argparse.ArgumentParser(
@@ -59,6 +60,18 @@ def build_record_parser() -> argparse.ArgumentParser:
         epilog=RECORD_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_session_options(p)
+    _add_control_options(p)
+    _add_pacing_options(p)
+    _add_recorder_options(p.add_argument_group("recorder"))
+    _add_robot_options(p.add_argument_group("robot (see docs/robot.md)"))
+    _add_webxr_options(p.add_argument_group("webxr (with --input webxr; see docs/webxr.md)"))
+    p.add_argument("--verbose", action="store_true", help="show the safety layer's warnings")
+    return p
+
+
+def _add_session_options(p: argparse.ArgumentParser) -> None:
+    """record-session's task, episode count and output folder."""
     p.add_argument(
         "--task", default="pick_place", help=f"one of {', '.join(TASKS)} (default: pick_place)"
     )
@@ -72,6 +85,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="output folder, created if missing (default: recordings/)",
     )
+
+
+def _add_control_options(p: argparse.ArgumentParser) -> None:
+    """Who drives: the controller, the DAgger expert and its share, the input, the force."""
     p.add_argument(
         "--controller",
         default="ik",
@@ -114,6 +131,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         "at the (i mod count)-th, with the force profile evaluate --force draws for that level "
         "and seed (default: 0)",
     )
+
+
+def _add_pacing_options(p: argparse.ArgumentParser) -> None:
+    """The seeds, wall-clock pacing and the viewer."""
     p.add_argument(
         "--seed", type=nonneg_int, default=0, help="episode i uses seed SEED+i (default: 0)"
     )
@@ -125,7 +146,10 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--viewer", action="store_true", help="show MuJoCo's passive viewer (needs a display)"
     )
-    g = p.add_argument_group("recorder")
+
+
+def _add_recorder_options(g: argparse._ArgumentGroup) -> None:
+    """The ``recorder`` group: queue, flushing, free space, status lines, recovery."""
     g.add_argument(
         "--queue-size",
         type=positive_int,
@@ -162,7 +186,10 @@ def build_record_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave .part files of earlier crashes alone (default: recover them first)",
     )
-    r = p.add_argument_group("robot (see docs/robot.md)")
+
+
+def _add_robot_options(r: argparse._ArgumentGroup) -> None:
+    """The ``robot`` group: sim or DDS, and the DDS link."""
     r.add_argument(
         "--robot",
         default="sim",
@@ -188,14 +215,17 @@ def build_record_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --robot dds: publish nothing; log each command that would have been sent",
     )
-    w = p.add_argument_group("webxr (with --input webxr; see docs/webxr.md)")
+
+
+def _add_webxr_options(w: argparse._ArgumentGroup) -> None:
+    """The ``webxr`` group: where the page is served and its certificate."""
     w.add_argument(
         "--host",
         metavar="ADDR",
         help="interface to serve the page on (default: 127.0.0.1); anything else, e.g. 0.0.0.0 "
         "for the LAN, requires the random token in the printed URL",
     )
-    w.add_argument("--port", type=_port, metavar="PORT", help="HTTPS port (default: 8443; 0: any)")
+    w.add_argument("--port", type=port, metavar="PORT", help="HTTPS port (default: 8443; 0: any)")
     w.add_argument("--cert", type=Path, metavar="PEM", help="your own TLS certificate (with --key)")
     w.add_argument("--key", type=Path, metavar="PEM", help="its private key (with --cert)")
     w.add_argument(
@@ -205,18 +235,6 @@ def build_record_parser() -> argparse.ArgumentParser:
         help="where the self-signed certificate is made once and kept "
         "(default: ~/.config/g1-teleop/webxr)",
     )
-    p.add_argument("--verbose", action="store_true", help="show the safety layer's warnings")
-    return p
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid port: {text!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")
-    return v
 
 
 def _webxr_options(args: argparse.Namespace) -> dict:
@@ -274,23 +292,23 @@ def record_main(argv: list[str] | None = None) -> int:
     except (ValueError, OutputDirError) as e:
         # WebXRConfig names its fields: say the flags instead.
         text = re.sub(r"WebXRConfig\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(e))
-        return _fail(prog, text, 2)
+        return fail(prog, text, 2)
     from recorders.robots import RobotChoice
 
     try:
         robot = RobotChoice(args.robot, args.domain, args.interface, args.dry_run)
     except ValueError as e:
-        return _fail(prog, str(e).removeprefix("RobotChoice: ").removeprefix("RobotChoice."), 2)
+        return fail(prog, str(e).removeprefix("RobotChoice: ").removeprefix("RobotChoice."), 2)
     try:  # MuJoCo's import runs a subprocess: no file descriptor left is one line too
         from recorders.recorder import RecorderError
         from recorders.session import RecordSession, SessionError
     except OSError as e:
-        return _fail(prog, f"cannot start: {e.strerror or e}; raise the open-file limit", 1)
+        return fail(prog, f"cannot start: {e.strerror or e}; raise the open-file limit", 1)
 
     try:
         config = _session_config(args, input_options, robot)
     except ValueError as e:
-        return _fail(prog, str(e).removeprefix("SessionConfig."), 2)
+        return fail(prog, str(e).removeprefix("SessionConfig."), 2)
     from teleop_data.robot import RobotModelError
     from teleop_data.robot_dds.errors import RobotLinkError
 
@@ -298,16 +316,14 @@ def record_main(argv: list[str] | None = None) -> int:
     try:
         result = session.run()
     except (OutputDirError, SessionError, ValueError, NotImplementedError) as e:
-        return _fail(prog, str(e), 2)
+        return fail(prog, str(e), 2)
     except (RecorderError, RobotModelError, RobotLinkError, OSError) as e:
-        return _fail(prog, str(e), 1)
+        return fail(prog, str(e), 1)
     except KeyboardInterrupt as e:
         # e.g. stopped while waiting for the operator (no episode file open yet), or twice
         name = session.stop_request or getattr(e, "signal_name", None)
         code = 143 if name == "SIGTERM" else 130
-        return _fail(
-            prog, "interrupted; an unfinished episode is recovered at the next start", code
-        )
+        return fail(prog, "interrupted; an unfinished episode is recovered at the next start", code)
     saved = sum(e.outcome == "save" for e in result.episodes)
     print(
         f"{len(result.episodes)} episode(s) in {config.out} ({saved} saved)"
@@ -347,7 +363,7 @@ def recover_main(argv: list[str] | None = None) -> int:
 
     folder: Path = args.dir
     if not folder.is_dir():
-        return _fail(prog, f"{folder} is not a folder", 2)
+        return fail(prog, f"{folder} is not a folder", 2)
     try:
         with FolderLock(folder):
             manifest = Manifest.rebuild(folder) if args.rebuild_manifest else Manifest.load(folder)
@@ -357,9 +373,9 @@ def recover_main(argv: list[str] | None = None) -> int:
             if args.rebuild_manifest:
                 manifest.save()
     except OutputDirError as e:
-        return _fail(prog, str(e), 2)
+        return fail(prog, str(e), 2)
     except Exception as e:
-        return _fail(prog, f"{type(e).__name__}: {e}", 1)
+        return fail(prog, f"{type(e).__name__}: {e}", 1)
     for r in results:
         print(r.describe())
     if not results:
@@ -397,18 +413,18 @@ def replay_main(argv: list[str] | None = None) -> int:
     prog = "replay-session"
     args = build_replay_parser().parse_args(argv)
     if not args.file.is_file():
-        return _fail(prog, f"{args.file} is not a file", 2)
+        return fail(prog, f"{args.file} is not a file", 2)
     if args.viewer and not display_available():
-        return _fail(prog, "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset)", 2)
+        return fail(prog, "--viewer needs a display (DISPLAY and WAYLAND_DISPLAY are unset)", 2)
     from recorders.replay import ReplayError, replay_episode
     from teleop_data.robot import RobotModelError
 
     try:
         report = replay_episode(args.file, viewer=args.viewer, realtime=args.realtime)
     except (ReplayError, ValueError) as e:
-        return _fail(prog, str(e), 2)
+        return fail(prog, str(e), 2)
     except RobotModelError as e:
-        return _fail(prog, str(e), 1)
+        return fail(prog, str(e), 1)
     print(report.describe(args.tolerance))
     return 0 if report.ok(args.tolerance) else 1
 

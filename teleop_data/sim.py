@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from teleop_data.contract import DYNAMICS_NOMINAL
 from teleop_data.forces import ForceConfig, ForceProfile, apply_palm_forces, palm_force_limits
 from teleop_data.robot import (
     CONTROL_DT,
@@ -49,6 +50,14 @@ class SceneState:
     hand_pos: np.ndarray  # (2,3)
     hand_quat: np.ndarray  # (2,4)
     objects: ObjectView = field(default_factory=ObjectView)
+
+
+def scene_model(task: str, *, visual: bool = False) -> mujoco.MjModel:
+    """The compiled model of ``task``'s scene (default PD gains), as :class:`TeleopSim` builds
+    it, without the simulation around it (a viewer needs only the geometry)."""
+    spec = build_robot_spec(visual=visual, gains=PDGains())
+    make_task(task).add_to_spec(spec)
+    return spec.compile()
 
 
 class TeleopSim:
@@ -136,8 +145,6 @@ class TeleopSim:
         DYNAMICS_PARAMS`): nominal physics (no randomisation in the single-episode sim), the PD
         gain scales against :class:`PDGains`' defaults, the task's door resistance (N) and
         object mass (kg)."""
-        from teleop_data.contract import DYNAMICS_NOMINAL
-
         ref_kp, ref_kd = PDGains().arrays()
         out = dict(DYNAMICS_NOMINAL)
         out["kp_scale"] = float(np.mean(self.kp / ref_kp))
