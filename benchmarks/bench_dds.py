@@ -2,20 +2,20 @@
 
 The sim robot runs in its own process (as a robot would), serving rt/lowstate at 500 Hz; the
 teleop loop (scripted operator, clutch, safety, ``ik``, the command guard) runs in this one,
-paced to 50 Hz. Latency has two parts, measured on each side of the wire:
-
-- publish: the safe command handed to the robot (``controller.sync``, as in bench_webxr) to
-  the ``rt/arm_sdk`` write (guard, encode, CRC), monotonic clock;
-- wire + apply: the write (DDS source timestamp) to the sim robot applying the command in its
-  500 Hz loop (so up to one 2 ms period of waiting), wall clock of the same machine.
+paced to 50 Hz. End-to-end latency is measured directly on one clock (the machine's wall
+clock, both processes on it): each tick's command carries, as its DDS source timestamp, the
+moment the loop handed the safe controller output to the robot (``controller.sync``, as in
+bench_webxr); the sim robot notes when it put the command in force (taken on arrival, decoded,
+CRC-checked) and when its first physics step with it began (up to one 2 ms period later). The
+publish part (sync → ``rt/arm_sdk`` write: guard, encode, CRC) is shown too (monotonic clock).
 
 Tracking: the mean palm tracking error (cm, engaged ticks, teleop_data.metrics) of ``ik`` over
 DDS against ``ik`` in process, same tasks and seeds, the DDS episode capped at --max-seconds and
-the in-process one at the same number of ticks. Over DDS the grippers are not commanded
-(arm_sdk carries arms only) and the twin's objects do not move, so the operator's path differs
-after a grasp; the error compares the arms' following of the same kind of motion.
+the in-process one at the same number of ticks. The sim robot lays out the task with the
+episode's seed and simulates the whole scene; the twin mirrors its objects over the sim-only
+``sim/scene`` and commands its grippers on ``sim/grippers`` (docs/robot.md).
 
-    python benchmarks/bench_dds.py --seconds 20 --episodes 2 --max-seconds 20
+    python benchmarks/bench_dds.py --episodes 10 --max-seconds 20    # writes docs/benchmarks.md
 """
 
 from __future__ import annotations
@@ -35,18 +35,20 @@ from benchmarks.common import machine, write_section  # noqa: E402
 TASKS = ("pick_place", "door", "bimanual_insert")
 
 
-def serve(task: str, domain: int, conn) -> None:
-    """The sim robot process: serve until told, send back the wire+apply latencies (s), its
-    steps and the seconds it served."""
+def serve(task: str, seed: int, domain: int, conn) -> None:
+    """The sim robot process (``task`` laid out with ``seed``): serve until told, send back
+    each applied command's (source, in force, first stepped) Unix ns, its steps and the
+    seconds it served."""
     from teleop_data.robot_dds.sim_robot import SimRobot, SimRobotConfig
     from teleop_data.robot_dds.transport import DdsConfig
 
-    robot = SimRobot(SimRobotConfig(task=task, dds=DdsConfig(domain, "lo")))
+    robot = SimRobot(SimRobotConfig(task=task, seed=seed, dds=DdsConfig(domain, "lo")))
     conn.send("ready")
     t0 = time.monotonic()
     while not conn.poll():
         robot.run(0.5)
-    conn.send((list(robot.latencies_s), robot.steps, time.monotonic() - t0))
+    times = [(c.source_ns, c.in_force_ns, c.stepped_ns) for c in robot.applied]
+    conn.send((times, robot.steps, time.monotonic() - t0))
     robot.close()
 
 
@@ -54,7 +56,7 @@ class TimedController:
     """Wraps a controller and notes when each tick's safe command goes to the robot."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.name, self.t_sync = inner, inner.name, 0.0
+        self.inner, self.name, self.t_sync, self.t_sync_ns = inner, inner.name, 0.0, 0
 
     def reset(self, q) -> None:
         self.inner.reset(q)
@@ -63,45 +65,50 @@ class TimedController:
         return self.inner.act(obs, active)
 
     def sync(self, q_command) -> None:
-        self.t_sync = time.monotonic()
+        self.t_sync, self.t_sync_ns = time.monotonic(), time.time_ns()
         self.inner.sync(q_command)
 
 
-def start_robot(task: str, domain: int):
+def start_robot(task: str, seed: int, domain: int):
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
-    p = ctx.Process(target=serve, args=(task, domain, child), daemon=True)
+    p = ctx.Process(target=serve, args=(task, seed, domain, child), daemon=True)
     p.start()
     assert parent.recv() == "ready"
     return p, parent
 
 
-def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list | None):
-    """One DDS episode against a fresh sim robot process: (metrics, wire latencies s, steps)."""
+def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list):
+    """One DDS episode against a fresh sim robot process: (tracking, [(in force, stepped)
+    end-to-end latency s of each tick's command], robot steps/s, ticks)."""
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
     from teleop_data.operators import make_operator
     from teleop_data.robot_dds.backend import DdsRobot
     from teleop_data.robot_dds.transport import DdsConfig
 
-    proc, conn = start_robot(task, domain)
+    proc, conn = start_robot(task, seed, domain)
     sim = DdsRobot(task, dds=DdsConfig(domain, "lo"))
     ctl = TimedController(make_controller("ik"))
-    if publish is not None:
-        write = sim._writer.write
+    write, ticks_sent = sim._writer.write, set()
 
-        def timed_write(raw: bytes) -> None:
+    def timed_write(raw: bytes) -> None:
+        if sim.guard.phase in ("ramp_in", "active"):  # a tick's command, not the release
+            write(raw, source_ns=ctl.t_sync_ns)
+            publish.append(time.monotonic() - ctl.t_sync)
+            ticks_sent.add(ctl.t_sync_ns)
+        else:
             write(raw)
-            if sim.guard.phase in ("ramp_in", "active"):  # a tick's command, not the release
-                publish.append(time.monotonic() - ctl.t_sync)
 
-        sim._writer.write = timed_write
+    sim._writer.write = timed_write
     loop = TeleopLoop(sim, ctl, make_operator(task))
     recs = run_ticks(loop, seed, max_ticks)
     sim.close()
     conn.send("stop")
-    lat, steps, served_s = conn.recv()
+    times, steps, served_s = conn.recv()
     proc.join(timeout=30)
+    lat = [((f - s) * 1e-9, (st - s) * 1e-9 if st else np.nan)
+           for s, f, st in times if s in ticks_sent]  # fmt: skip
     return tracking(recs), lat, steps / served_s, len(recs)
 
 
@@ -149,7 +156,8 @@ def sim_episode(task: str, seed: int, max_ticks: int) -> tuple[float, float]:
 
 
 def pct(a, q) -> float:
-    return float(np.percentile(np.asarray(a) * 1e3, q))
+    a = np.asarray(a, dtype=float)
+    return float(np.percentile(a[np.isfinite(a)] * 1e3, q))
 
 
 def main() -> None:
@@ -157,14 +165,18 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--max-seconds", type=float, default=20.0)
     p.add_argument("--domain", type=int, default=42)
-    p.add_argument("--no-write", action="store_true")
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--no-write", action="store_true", help="print only (default: write the "
+                   "table between the dds markers of docs/benchmarks.md)")  # fmt: skip
     args = p.parse_args()
+    args.load = load()
     max_ticks = int(args.max_seconds / 0.02)
     publish: list[float] = []
-    wire: list[float] = []
+    wire: list[tuple[float, float]] = []
     rows = []
-    for task in TASKS:
-        for seed in range(args.episodes):
+    for task in args.tasks:
+        for seed in range(args.first_seed, args.first_seed + args.episodes):
             e_dds, lat, steps, n = dds_episode(task, seed, args.domain, max_ticks, publish)
             wire += lat
             e_sim = sim_episode(task, seed, n)
@@ -176,6 +188,13 @@ def main() -> None:
         write_section("dds", body)
 
 
+def load() -> str:
+    """The 1, 5 and 15 min load averages."""
+    import os
+
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def report(args, rows, publish, wire) -> str:
     lines = [
         "## Robot over DDS: command latency and IK tracking (`benchmarks/bench_dds.py`)",
@@ -185,18 +204,23 @@ def report(args, rows, publish, wire) -> str:
         "own process at 500 Hz, the loop at 50 Hz; a shared 2-core machine (training runs "
         "beside it), so these are upper bounds.",
         "",
-        "| latency part | commands | median ms | p99 ms | max ms |",
+        f"Load: load average (1, 5, 15 min) {args.load} at the start.",
+        "",
+        "| latency (one clock) | commands | median ms | p99 ms | max ms |",
         "|---|---|---|---|---|",
     ]
-    for name, a in (("publish (sync → write)", publish), ("wire + apply (write → applied)", wire)):
-        lines.append(
-            f"| {name} | {len(a)} | {pct(a, 50):.3f} | {pct(a, 99):.3f} | {pct(a, 100):.3f} |"
-        )
+    w = np.array(wire, dtype=float).reshape(-1, 2)
+    parts = (
+        ("end to end: controller output → in force in the sim robot", w[:, 0]),
+        ("end to end: controller output → its first physics step", w[:, 1]),
+        ("of it, publish (controller output → rt/arm_sdk write)", publish),
+    )
+    for name, a in parts:
+        n = int(np.isfinite(np.asarray(a, dtype=float)).sum())
+        lines.append(f"| {name} | {n} | {pct(a, 50):.3f} | {pct(a, 99):.3f} | {pct(a, 100):.3f} |")
     lines += [
         "",
-        "End to end (controller output → applied) is bounded by the sum: median "
-        f"≤ {pct(publish, 50) + pct(wire, 50):.2f} ms, p99 ≤ {pct(publish, 99) + pct(wire, 99):.2f}"
-        " ms (targets: 2 ms, 5 ms).",
+        "Targets: median ≤ 2 ms, p99 ≤ 5 ms (controller output → the sim robot applying it).",
         "",
         "Palm tracking (cm, target vs palm, engaged ticks) and joint tracking (mrad, mean "
         "|q_command − q|), `ik` in process vs over DDS:",

@@ -62,7 +62,7 @@ class TickRecord:
     success: bool  # success condition held long enough (latched)
     expert_q_command: np.ndarray | None = None  # (14,) DAgger label, rad (None: no expert)
     expert_tau_ff: np.ndarray | None = None  # (14,) DAgger label, N·m (None: no expert)
-    link: np.ndarray | None = None  # (4,) a robot over DDS: state age s, states, bad CRCs, weight
+    link: np.ndarray | None = None  # (5,) over DDS: state age s, states, bad CRCs, weight, drops
 
 
 MAX_DEVICE_LEAD_S = 10.0

@@ -5,8 +5,13 @@ measured robot: :meth:`step` publishes the (already safety-gated) command on ``r
 through the :class:`~teleop_data.robot_dds.guard.CommandGuard`, waits for the tick's end
 (it paces the loop to the wall clock, 50 Hz) and copies the newest ``rt/lowstate`` joints into
 the twin, so everything the loop reads (joint state, hand poses by forward kinematics, the
-scene) is the measured robot's. Task objects stay where the task's layout put them (nothing
-measures them) and no external forces are simulated.
+scene) is the measured robot's. No external forces are simulated.
+
+Against a real G1 the task objects stay where the task's layout put them (nothing measures
+them) and the grippers are not commanded (``rt/arm_sdk`` carries the arms). Against the DDS sim
+robot, once its sim-only ``sim/scene`` is heard (:mod:`teleop_data.robot_dds.sim_topics`), the
+twin copies the sim robot's objects, door and fingers from it at every tick and publishes the
+gripper closures on ``sim/grippers``, so the scene the operator sees is the one simulated.
 """
 
 from __future__ import annotations
@@ -18,16 +23,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS, PDGains
-from teleop_data.robot_dds.codec import MotorArrays, decode_state, encode_command
+from teleop_data.robot_dds.codec import MotorArrays, decode_state, encode_command, state_tick
 from teleop_data.robot_dds.errors import RobotLinkError
 from teleop_data.robot_dds.guard import CommandGuard, LinkSafetyConfig, Outgoing
 from teleop_data.robot_dds.idl import LowCmd_, LowState_
 from teleop_data.robot_dds.joints import ARM_SLOTS, WEIGHT_SLOT
+from teleop_data.robot_dds.sim_topics import (
+    SIM_GRIPPERS_TOPIC,
+    SIM_SCENE_TOPIC,
+    SimGrippers_,
+    SimScene_,
+    decode_scene,
+    encode_grippers,
+)
 from teleop_data.robot_dds.transport import (
     ARM_SDK_TOPIC,
     LOWSTATE_TOPIC,
     DdsConfig,
     Inbox,
+    Newest,
     RawWriter,
     Received,
     participant,
@@ -41,11 +55,14 @@ _log = logging.getLogger("teleop_data.robot_dds")
 @dataclass
 class LinkStats:
     """What the link saw, for the recording and the benchmark: per tick the newest state's
-    age (s, local arrival to the tick), states received, bad CRCs, commands published."""
+    age (s, local arrival to the tick), states received, bad CRCs, states missed (gaps in the
+    states' ``tick``), commands published."""
 
     ages: list[float] = field(default_factory=list)
     states: int = 0
     bad_crc: int = 0
+    drops: int = 0
+    scenes: int = 0  # sim/scene samples copied into the twin (the sim robot only)
     published: int = 0
     dry_run_logged: int = 0
     overruns: int = 0  # ticks whose step started after its deadline
@@ -63,7 +80,9 @@ def command_arrays(out: Outgoing) -> MotorArrays:
 
 class DdsRobot(TeleopSim):
     """The loop's robot, on DDS. ``dry_run`` publishes nothing and logs each command that
-    would have been sent (at INFO, on ``teleop_data.robot_dds``)."""
+    would have been sent (at INFO, on ``teleop_data.robot_dds``). ``mirror_sim_scene``: copy
+    the DDS sim robot's scene into the twin and command its grippers once its ``sim/scene``
+    is heard (never heard from a G1); False ignores that topic."""
 
     def __init__(
         self,
@@ -73,6 +92,7 @@ class DdsRobot(TeleopSim):
         link: LinkSafetyConfig | None = None,
         gains: PDGains | None = None,
         dry_run: bool = False,
+        mirror_sim_scene: bool = True,
     ) -> None:
         super().__init__(task, gains=gains)
         self.link = link or LinkSafetyConfig()
@@ -84,7 +104,17 @@ class DdsRobot(TeleopSim):
         self.stats = LinkStats()
         part = participant(dds)
         self._writer = RawWriter(part, ARM_SDK_TOPIC, LowCmd_)
-        self._inbox = Inbox(part, LOWSTATE_TOPIC, LowState_)
+        self._prev_tick: int | None = None
+        self._inbox = Inbox(part, LOWSTATE_TOPIC, LowState_, on_sample=self._count_gaps)
+        self.mirror_sim_scene = bool(mirror_sim_scene)
+        self._scene_reader: Newest | None = None
+        self._grip_writer: RawWriter | None = None
+        if self.mirror_sim_scene:
+            self._scene_reader = Newest(part, SIM_SCENE_TOPIC, SimScene_)
+            self._grip_writer = RawWriter(part, SIM_GRIPPERS_TOPIC, SimGrippers_)
+        self._scene_seen = False  # a sim/scene was heard: the robot is the DDS sim robot
+        self._world_qpos = np.setdiff1d(np.arange(self.model.nq), ix.qpos)
+        self._world_dof = np.setdiff1d(np.arange(self.model.nv), ix.dof)
         self._fresh: Received | None = None  # newest state applied to the twin
         self._deadline = 0.0
         self._tau = np.zeros(14)
@@ -129,8 +159,41 @@ class DdsRobot(TeleopSim):
         self.data.act[self.index.act_state] = q
         self._tau = tau
         self._fresh = got
+        self._apply_scene()
         self.forward_kinematics()
         return True
+
+    def _apply_scene(self) -> None:
+        """Copy the newest ``sim/scene`` (the sim robot's objects, door, fingers: everything
+        but the arm joints) into the twin; a sample of another scene's size is ignored."""
+        raw = self._scene_reader.take() if self._scene_reader is not None else None
+        if raw is None:
+            return
+        try:
+            _, qpos, qvel = decode_scene(raw)
+        except Exception:  # not a SimScene_: ignore it (sim only, nothing safety-relevant)
+            return
+        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
+            return
+        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+            return
+        self._scene_seen = True
+        self.stats.scenes += 1
+        self.data.qpos[self._world_qpos] = qpos[self._world_qpos]
+        self.data.qvel[self._world_dof] = qvel[self._world_dof]
+
+    def _count_gaps(self, got: Received) -> None:
+        """On the inbox thread, every state as it arrives: a jump of the robot's ``tick`` by
+        more than 1.5 state periods counts the states in between as dropped."""
+        if not got.crc_ok:
+            return
+        tick = state_tick(got.raw)
+        prev, self._prev_tick = self._prev_tick, tick
+        if prev is None or tick <= prev:  # the first, or the robot restarted its clock
+            return
+        gap = (tick - prev) / self.link.state_period_ms
+        if gap > 1.5:
+            self.stats.drops += int(round(gap)) - 1
 
     # ------------------------------------------------------------------ stepping
     def step(self, q_target: np.ndarray, tau_ff: np.ndarray, grippers: np.ndarray) -> TickResult:
@@ -140,6 +203,8 @@ class DdsRobot(TeleopSim):
         out = self.guard.next(q_target, tau_ff)
         if out is not None:
             self._send(out)
+        if self._scene_seen and not self.dry_run:  # the sim robot's grippers
+            self._grip_writer.write(encode_grippers(grippers))
         self._sleep_to_deadline()
         self._read_state()
         self.t += CONTROL_DT
@@ -193,12 +258,13 @@ class DdsRobot(TeleopSim):
                 self.guard.trip("watchdog: state with a non-finite value")
 
     def link_state(self) -> np.ndarray:
-        """(4,) this tick's link: the newest state's age when the command went out (s), states
-        received so far, of them with a bad CRC, and the weight sent (0 when nothing was)."""
+        """(5,) this tick's link: the newest state's age when the command went out (s), states
+        received so far, of them with a bad CRC, the weight sent (0 when nothing was) and the
+        states missed so far (gaps in their ``tick``)."""
         st = self.stats
         age = st.ages[-1] if st.ages else float("inf")
         weight = st.last.weight if st.last is not None else 0.0
-        return np.array([min(age, 1e9), st.states, st.bad_crc, weight])
+        return np.array([min(age, 1e9), st.states, st.bad_crc, weight, st.drops])
 
     # ------------------------------------------------------------------ stopping
     def release(self, timeout_s: float = 1.0) -> None:

@@ -175,3 +175,13 @@ def decode_state(raw: bytes) -> tuple[int, MotorArrays, bool]:
     arrays = MotorArrays(ms["q"].astype(float), ms["dq"].astype(float),
                          ms["tau_est"].astype(float), z, z.copy())  # fmt: skip
     return int(rec["tick"][0]), arrays, ok
+
+
+_TICK_AT = len(CDR_LE_HEADER) + LOW_STATE.fields["tick"][1]
+assert _TICK_AT + 4 <= len(CDR_LE_HEADER) + FIRST_MOTOR_OFFSET["LowState_"]  # before the padding
+
+
+def state_tick(raw: bytes) -> int:
+    """The ``tick`` (ms) of ``LowState_`` wire bytes, read in place (no decoding, no CRC
+    check: for counting gaps in the stream)."""
+    return int.from_bytes(raw[_TICK_AT : _TICK_AT + 4], "little")

@@ -40,6 +40,7 @@ class LinkSafetyConfig:
     startup_timeout_s: float = 5.0  # how long an episode's start waits for fresh state
     max_step_rad: float = 0.15  # per tick, as SafetyConfig's
     joint_margin: float = 0.02  # as SafetyConfig's
+    state_period_ms: float = 2.0  # the robot's rt/lowstate period (500 Hz), for counting drops
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

@@ -1,8 +1,10 @@
 """The project's MuJoCo G1 served as a DDS node, as a G1 serves its arms (``sim-robot``).
 
-Every period (500 Hz by default, one physics step each) it takes the newest ``rt/arm_sdk``
-command with a valid CRC, blends it with its own arm controller by the weight ``w`` in
-``motor_cmd[29].q`` and applies the PD of both at the arm joints:
+A ``rt/arm_sdk`` command with a valid CRC is taken the moment it arrives (on the inbox thread:
+decoded, checked, put in force) and drives every physics step from then on. Every period
+(500 Hz by default, one physics step each) the robot blends the command in force with its own
+arm controller by the weight ``w`` in ``motor_cmd[29].q`` and applies the PD of both at the arm
+joints:
 
     τ = w (kp (q* − q) + kd (q̇* − q̇) + τ_ff) + (1 − w) (kp₀ (q₀ − q) − kd₀ q̇),
 
@@ -11,6 +13,10 @@ and ``q₀`` the pose its own controller holds (the home pose, gains :class:`PDG
 publishes ``rt/lowstate`` (tick in ms, arm q / dq / tau_est, CRC). A command with a bad CRC or
 a non-finite field is ignored (counted); the last good one stays in force, as on a G1 nothing
 releases the arms but the weight.
+
+Sim only (:mod:`teleop_data.robot_dds.sim_topics`): the whole task scene is simulated (objects,
+door, grippers); the grippers follow the newest ``sim/grippers`` closures and every state
+period also goes out as ``sim/scene`` (qpos, qvel), so the loop's twin sees the objects move.
 """
 
 from __future__ import annotations
@@ -24,10 +30,19 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from teleop_data.robot import HOME_Q, TORQUE_LIMITS, PDGains
+from teleop_data.robot import GRIPPER_OPEN_M, HOME_Q, TORQUE_LIMITS, PDGains
 from teleop_data.robot_dds.codec import StateTemplate, decode_command
 from teleop_data.robot_dds.idl import LowCmd_, LowState_
 from teleop_data.robot_dds.joints import ARM_SLOTS, WEIGHT_SLOT
+from teleop_data.robot_dds.sim_topics import (
+    SIM_GRIPPERS_TOPIC,
+    SIM_SCENE_TOPIC,
+    SimGrippers_,
+    SimScene_,
+    always_valid,
+    decode_grippers,
+    encode_scene,
+)
 from teleop_data.robot_dds.transport import (
     ARM_SDK_TOPIC,
     LOWSTATE_TOPIC,
@@ -57,7 +72,9 @@ class SimRobotConfig:
 
 @dataclass
 class ArmCommand:
-    """The arm part of one applied command: (14,) q, dq, tau, kp, kd and the weight."""
+    """The arm part of one applied command: (14,) q, dq, tau, kp, kd, the weight; when it
+    was made (the sample's source timestamp), put in force and first stepped (Unix ns, 0 not
+    yet): one wall clock when both ends run on one machine."""
 
     q: np.ndarray
     dq: np.ndarray
@@ -65,6 +82,9 @@ class ArmCommand:
     kp: np.ndarray
     kd: np.ndarray
     weight: float
+    source_ns: int = 0
+    in_force_ns: int = 0
+    stepped_ns: int = 0
 
 
 class SimRobot:
@@ -80,15 +100,17 @@ class SimRobot:
         self.sim.reset(config.seed)
         self.own_q = HOME_Q.copy()
         self.own_kp, self.own_kd = PDGains().arrays()
+        self.command: ArmCommand | None = None
+        self._stepped: ArmCommand | None = None  # the command of the last physics step
+        self.applied: collections.deque[ArmCommand] = collections.deque(maxlen=100_000)
+        self.rejected = 0
+        self.grippers = np.zeros(2)
         part = participant(config.dds)
         self._writer = RawWriter(part, LOWSTATE_TOPIC, LowState_)
-        self._inbox = Inbox(part, ARM_SDK_TOPIC, LowCmd_)
+        self._scene_writer = RawWriter(part, SIM_SCENE_TOPIC, SimScene_)
         self._template = StateTemplate.new()
-        self.command: ArmCommand | None = None
-        self._seen: Received | None = None
-        self.applied: collections.deque[ArmCommand] = collections.deque(maxlen=100_000)
-        self.latencies_s: collections.deque[float] = collections.deque(maxlen=100_000)
-        self.rejected = 0
+        self._inbox = Inbox(part, ARM_SDK_TOPIC, LowCmd_, on_sample=self._take_command)
+        self._grip_inbox = Inbox(part, SIM_GRIPPERS_TOPIC, SimGrippers_, check=always_valid)
         self.steps = 0
         self.publishing = threading.Event()
         self.publishing.set()
@@ -98,12 +120,8 @@ class SimRobot:
         self.drop_rng = np.random.default_rng(config.seed)
         self.stop = threading.Event()
 
-    def _take_command(self) -> None:
-        got = self._inbox.latest()
-        if got is None or got is self._seen:
-            return
-        self._seen = got
-        now_ns = time.time_ns()
+    def _take_command(self, got: Received) -> None:
+        """Put a command in force as it arrives (the inbox thread); a bad one is counted."""
         m, crc_ok = decode_command(got.raw)
         s = ARM_SLOTS
         cmd = ArmCommand(m.q[s], m.dq[s], m.tau[s], m.kp[s], m.kd[s], float(m.q[WEIGHT_SLOT]))
@@ -112,9 +130,17 @@ class SimRobot:
             self.rejected += 1
             return
         cmd.weight = min(max(cmd.weight, 0.0), 1.0)
-        self.command = cmd
+        cmd.source_ns, cmd.in_force_ns = got.source_ns, time.time_ns()
+        self.command = cmd  # one assignment: the physics thread sees the old or the new one
         self.applied.append(cmd)
-        self.latencies_s.append((now_ns - got.source_ns) * 1e-9)
+
+    def _take_grippers(self) -> None:
+        got = self._grip_inbox.latest()
+        if got is not None:
+            try:
+                self.grippers = decode_grippers(got.raw)
+            except Exception:  # a foreign sample on the sim-only topic: keep the last closures
+                self.rejected += 1
 
     def torque(self) -> np.ndarray:
         """(14,) N·m: the blended PD of the current command and the robot's own controller."""
@@ -128,9 +154,16 @@ class SimRobot:
         return np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS)
 
     def step_once(self) -> None:
-        """One period: command in, PD, one physics step, state out."""
-        self._take_command()
+        """One period: PD of the command in force, one physics step, state out."""
+        c = self.command
+        if c is not None and c is not self._stepped:
+            self._stepped = c
+            c.stepped_ns = time.time_ns()
+        self._take_grippers()
         m, d, ix = self.sim.model, self.sim.data, self.sim.index
+        opening = GRIPPER_OPEN_M * (1.0 - self.grippers)
+        d.ctrl[ix.fingers[:, 0]] = opening
+        d.ctrl[ix.fingers[:, 1]] = opening
         tau = self.torque()
         # The scene's PD actuators pass τ through: their target follows q (force −kd₀ q̇,
         # cancelled in the feed-forward motor), so the joint sees exactly τ.
@@ -155,6 +188,7 @@ class SimRobot:
         if self.delay_s > 0:
             time.sleep(self.delay_s)
         self._writer.write(raw)
+        self._scene_writer.write(encode_scene(tick_ms, d.qpos, d.qvel))
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve at ``rate_hz`` until :attr:`stop` is set (or ``duration_s`` passes); a period
@@ -174,6 +208,7 @@ class SimRobot:
     def close(self) -> None:
         self.stop.set()
         self._inbox.close()
+        self._grip_inbox.close()
 
     def start_thread(self) -> threading.Thread:
         """Serve on a daemon thread (tests); :meth:`close` stops it."""

@@ -15,9 +15,10 @@ from __future__ import annotations
 import ipaddress
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
-from cyclonedds._clayer import ddspy_take, ddspy_write
+from cyclonedds._clayer import ddspy_take, ddspy_write, ddspy_write_ts
 from cyclonedds.core import Policy, Qos, ReadCondition, SampleState, WaitSet
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
@@ -120,8 +121,13 @@ class RawWriter:
         self.writer = DataWriter(part, self.topic)
         self.sent = 0
 
-    def write(self, raw: bytes) -> None:
-        ret = ddspy_write(self.writer._ref, raw)
+    def write(self, raw: bytes, source_ns: int | None = None) -> None:
+        """Write ``raw``; ``source_ns`` (Unix ns) sets the sample's source timestamp (default:
+        now), e.g. the moment the command was made, for an end-to-end latency on one clock."""
+        if source_ns is None:
+            ret = ddspy_write(self.writer._ref, raw)
+        else:
+            ret = ddspy_write_ts(self.writer._ref, raw, int(source_ns))
         if ret < 0:
             raise OSError(f"DDS write on {self.topic.name} failed with return code {ret}")
         self.sent += 1
@@ -140,10 +146,22 @@ class Received:
 
 
 class Inbox:
-    """Takes every sample on ``topic`` on a daemon thread; :meth:`latest` is the newest."""
+    """Takes every sample on ``topic`` on a daemon thread; :meth:`latest` is the newest.
 
-    def __init__(self, part: DomainParticipant, topic: str, idl_type: type) -> None:
+    ``check(raw)`` tells a good sample (default: the ``unitree_hg`` CRC); ``on_sample``, when
+    given, is called on the inbox thread with every sample as it arrives (in order, the lock
+    released), e.g. to count gaps or to take a command at once."""
+
+    def __init__(
+        self,
+        part: DomainParticipant,
+        topic: str,
+        idl_type: type,
+        check: Callable[[bytes], bool] = wire_crc_ok,
+        on_sample: Callable[[Received], None] | None = None,
+    ) -> None:
         self.topic = Topic(part, topic, idl_type)
+        self._check, self._on_sample = check, on_sample
         qos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(8))
         self.reader = DataReader(part, self.topic, qos)
         self._cond = ReadCondition(self.reader, SampleState.NotRead)
@@ -168,11 +186,14 @@ class Inbox:
             for data, info in got:
                 if not info.valid_data:
                     continue
-                ok = wire_crc_ok(data)
+                ok = self._check(data)
                 with self._lock:
                     self.count += 1
                     self.bad_crc += not ok
-                    self._latest = Received(data, ok, now, info.source_timestamp, self.count)
+                    rec = Received(data, ok, now, info.source_timestamp, self.count)
+                    self._latest = rec
+                if self._on_sample is not None:
+                    self._on_sample(rec)
 
     def latest(self) -> Received | None:
         """The newest sample so far (None before the first)."""
@@ -182,3 +203,24 @@ class Inbox:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=1.0)
+
+
+class Newest:
+    """A reader of ``topic`` polled by its user, no thread: :meth:`take` is the newest sample
+    (wire bytes) that came since the last take, or None. For topics whose every sample needs
+    no look (the sim-only ``sim/scene``: only the newest matters at a tick)."""
+
+    def __init__(self, part: DomainParticipant, topic: str, idl_type: type) -> None:
+        self.topic = Topic(part, topic, idl_type)
+        qos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1))
+        self.reader = DataReader(part, self.topic, qos)
+        self._cond = ReadCondition(self.reader, SampleState.NotRead)
+        self.count = 0
+
+    def take(self) -> bytes | None:
+        got = ddspy_take(self.reader._ref, self._cond.mask, 4)
+        if isinstance(got, int):
+            return None
+        raws = [data for data, info in got if info.valid_data]
+        self.count += len(raws)
+        return raws[-1] if raws else None

@@ -92,7 +92,7 @@ class TickField:
 
 
 J = 14  # arm joints, teleop_data.robot.ARM_JOINTS order
-LINK_WIDTH = 4  # TickRecord.link: age s, states, bad CRCs, weight
+LINK_WIDTH = 5  # TickRecord.link: age s, states, bad CRCs, weight, drops
 
 TICK_FIELDS: tuple[TickField, ...] = (
     TickField(1, "sim_time", "double", "s, control time at the start of the tick", source="t"),

@@ -145,7 +145,7 @@ def test_kill_9_of_a_robot_session_loses_at_most_about_a_second(tmp_path, dds) -
         ticks = [m.message for m in iter_messages(out / "episode_000000.mcap", [TOPIC_TICK])]
         last_end = ticks[-1].sim_time + 0.02
         assert reached - last_end <= 1.1, f"lost {reached - last_end:.2f} s of {reached:.2f} s"
-        assert len(ticks[-1].link) == 4  # the link channel survives the recovery
+        assert len(ticks[-1].link) == 5  # the link channel survives the recovery
         assert robot.poll() is None  # the sim robot still serves
     finally:
         for p in (rec, robot):

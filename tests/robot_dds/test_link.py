@@ -219,8 +219,13 @@ def test_dropping_half_the_states_does_not_trip_the_watchdog(robot, dds) -> None
     robot.drop_fraction = 0.5  # ~250 Hz of states left: never 50 ms without one
     loop, sim = _loop(dds)
     try:
-        _active(loop, sim, 40)
+        recs = _active(loop, sim, 40)
         assert sim.guard.trip_reason is None
+        # the gaps in the states' tick count the dropped ones: about one per state received
+        # (p = 0.5; ±40 % covers the draw over ≥ 200 states and the counts' edges)
+        states, drops = sim.stats.states, sim.stats.drops
+        assert states >= 100 and 0.6 * states <= drops <= 1.4 * states, (states, drops)
+        assert recs[-1].link[4] <= drops and recs[-1].link[1] <= states
     finally:
         sim.close()
 

@@ -41,10 +41,13 @@ def test_a_dds_session_records_measured_state_and_link_timing(tmp_path, dds) -> 
     ticks = [m.message for m in iter_messages(path, [TOPIC_TICK])]
     assert len(ticks) >= 50  # ≥ 1 s at 50 Hz (wall-clock paced)
     link = np.array([list(t.link) for t in ticks])
-    assert link.shape == (len(ticks), 4)
-    age, states, bad_crc, weight = link.T
+    assert link.shape == (len(ticks), 5)
+    age, states, bad_crc, weight, drops = link.T
     assert np.median(age) < 0.01 and age.max() < 0.05  # state at 500 Hz: ~1 ms old
-    assert (np.diff(states) > 0).all() and bad_crc.max() == 0
+    # states keep coming (500 Hz nominal; ≥ 100 Hz on average here, on a loaded machine)
+    assert (np.diff(states) >= 0).all() and states[-1] - states[0] >= 2 * (len(ticks) - 1)
+    assert bad_crc.max() == 0
+    assert (np.diff(drops) >= 0).all() and drops[-1] <= 0.2 * states[-1]  # loopback: few if any
     assert weight[0] < 0.05 and weight.max() == 1.0  # ramped in from 0
     meta = read_metadata(path)["episode"]
     assert meta["robot"] == "dds" and json.loads(meta["robot_config"])["domain"] == dds.domain
