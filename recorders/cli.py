@@ -38,6 +38,8 @@ examples:
 Ctrl-C (SIGINT) or SIGTERM ends the current episode cleanly (outcome "interrupted") and stops;
 a second Ctrl-C (more than 1 s after the first) stops at once and the unfinished file is
 recovered at the next start.
+A thumbstick click on either controller is the e-stop: the episode ends as "interrupted", a
+robot's arms ramp out (weight to 0), the file is finished and the session stops (exit 0).
 Offline, set MENAGERIE_ROOT to a folder holding unitree_g1/ (CI: ../shared/menagerie).
 Exit status: 0 done, 1 runtime failure (robot model, robot link, writer, disk), 2 bad arguments
 or output folder, 130 interrupted by SIGINT, 143 by SIGTERM.
@@ -314,6 +316,8 @@ def record_main(argv: list[str] | None = None) -> int:
         + (f", {len(result.recovered)} recovered first" if result.recovered else "")
         + (f"; stopped by {result.stopped_by}" if result.stopped_by else "")
     )
+    if (result.stopped_by or "").startswith("e-stop"):
+        return 0  # the operator's e-stop (a thumbstick click): a clean stop
     return {None: 0, "SIGINT": 130, "SIGTERM": 143}.get(result.stopped_by, 1)
 
 

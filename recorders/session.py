@@ -7,7 +7,8 @@ the loop; at the end the file is finished, renamed and entered in ``manifest.jso
 
 SIGINT/SIGTERM end the current episode cleanly (outcome ``interrupted``) and stop the session; a
 second Ctrl-C aborts at once (the ``.part`` is recovered at the next start), except that the same
-signal again within ``SIGNAL_REPEAT_S`` is taken as the same request.
+signal again within ``SIGNAL_REPEAT_S`` is taken as the same request. A thumbstick click (the
+e-stop, :data:`teleop_data.loop.ESTOP_BUTTONS`) ends the episode the same way and stops.
 """
 
 from __future__ import annotations
@@ -245,7 +246,7 @@ class SessionResult:
 
     episodes: list[EpisodeEntry] = field(default_factory=list)
     recovered: list[str] = field(default_factory=list)
-    stopped_by: str | None = None  # "SIGINT", "SIGTERM", "low disk space", None: ran to the end
+    stopped_by: str | None = None  # "SIGINT", "SIGTERM", "low disk space", "e-stop (…)", None
 
 
 def package_versions() -> dict[str, str]:
@@ -508,6 +509,9 @@ class RecordSession:
             ctx.recorder.tick(rec, raw, wait=not ctx.realtime)
             run.ticks += 1
             self._record_tick_side_channels(ctx, run, rec)
+            if ctx.loop.status.estop is not None:  # a thumbstick click: stop, arms out
+                run.stopped = self._stop = f"e-stop ({ctx.loop.status.estop})"
+                break
             if self._input_lost(run, rec):
                 run.stopped = "input lost"
                 break

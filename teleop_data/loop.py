@@ -25,6 +25,9 @@ EVENT_BUTTONS: dict[str, str] = {
     "Y": "mark_fail",
 }
 """Episode controls on the controllers' face buttons (right A/B, left X/Y)."""
+ESTOP_BUTTONS: frozenset[str] = frozenset({"left_thumbstick", "right_thumbstick"})
+"""Either thumbstick click is the e-stop: the loop notes it (:attr:`EpisodeStatus.estop`) and
+ends the episode; a session then stops, a robot's arms ramp out (weight to 0)."""
 
 
 class InputSource(Protocol):
@@ -94,6 +97,7 @@ class EpisodeStatus:
     success_streak: int = 0
     events: list[tuple[float, str]] = field(default_factory=list)
     frames_dropped: int = 0  # frames whose device time leapt (see MAX_DEVICE_LEAD_S)
+    estop: str | None = None  # the button that asked for the e-stop (ESTOP_BUTTONS)
 
 
 EXPERT_DRAW_STREAM = 0xDA66E5
@@ -182,6 +186,8 @@ class TeleopLoop:
             for b in self.buttons.update(f):
                 if b in EVENT_BUTTONS:
                     events.append(EVENT_BUTTONS[b])
+                elif b in ESTOP_BUTTONS and self.status.estop is None:
+                    self.status.estop = b
         if frames:
             newest = frames[-1]
             states = self.clutch.update(newest, scene.hand_pos, scene.hand_quat)
@@ -319,8 +325,13 @@ class TeleopLoop:
 
     @property
     def done(self) -> bool:
-        """The operator ended the episode, or its time ran out."""
-        return self.status.outcome is not None or self.sim.t >= self.sim.task.max_duration_s - 1e-9
+        """The operator ended the episode (or pressed the e-stop), or its time ran out."""
+        st = self.status
+        return (
+            st.outcome is not None
+            or st.estop is not None
+            or self.sim.t >= self.sim.task.max_duration_s - 1e-9
+        )
 
     def run_episode(self, seed: int, on_tick=None) -> EpisodeStatus:
         """Reset with ``seed`` and tick until done; ``on_tick(record)`` sees every tick."""
