@@ -80,7 +80,8 @@ def start_robot(task: str, seed: int, domain: int):
 
 def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list):
     """One DDS episode against a fresh sim robot process: (tracking, [(in force, stepped)
-    end-to-end latency s of each tick's command], robot steps/s, ticks)."""
+    end-to-end latency s of each tick's command], (robot steps/s, share of states missed,
+    watchdog trips), ticks)."""
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
     from teleop_data.operators import make_operator
@@ -109,7 +110,9 @@ def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list
     proc.join(timeout=30)
     lat = [((f - s) * 1e-9, (st - s) * 1e-9 if st else np.nan)
            for s, f, st in times if s in ticks_sent]  # fmt: skip
-    return tracking(recs), lat, steps / served_s, len(recs)
+    st = sim.stats
+    link = (steps / served_s, st.drops / max(1, st.drops + st.states), st.trips)
+    return tracking(recs), lat, link, len(recs)
 
 
 def run_ticks(loop, seed: int, max_ticks: int) -> list:
@@ -177,11 +180,11 @@ def main() -> None:
     rows = []
     for task in args.tasks:
         for seed in range(args.first_seed, args.first_seed + args.episodes):
-            e_dds, lat, steps, n = dds_episode(task, seed, args.domain, max_ticks, publish)
+            e_dds, lat, link, n = dds_episode(task, seed, args.domain, max_ticks, publish)
             wire += lat
             e_sim = sim_episode(task, seed, n)
-            rows.append((task, seed, n, e_sim, e_dds, steps))
-            print(task, seed, n, f"sim {e_sim}, dds {e_dds}, {steps:.0f} steps/s")
+            rows.append((task, seed, n, e_sim, e_dds, link))
+            print(task, seed, n, f"sim {e_sim}, dds {e_dds}, link {link}", flush=True)
     body = report(args, rows, publish, wire)
     print(body)
     if not args.no_write:
@@ -226,15 +229,43 @@ def report(args, rows, publish, wire) -> str:
         "|q_command − q|), `ik` in process vs over DDS:",
         "",
         "| task | seed | ticks | palm in process | palm over DDS | ratio | joint in process | "
-        "joint over DDS | ratio | robot steps/s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "joint over DDS | ratio | robot steps/s | states missed | watchdog trips |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for task, seed, n, (p_sim, j_sim), (p_dds, j_dds), rate in rows:
+    for task, seed, n, (p_sim, j_sim), (p_dds, j_dds), (rate, missed, trips) in rows:
         lines.append(
             f"| {task} | {seed} | {n} | {p_sim:.2f} | {p_dds:.2f} | {p_dds / p_sim:.2f} | "
-            f"{1e3 * j_sim:.1f} | {1e3 * j_dds:.1f} | {j_dds / j_sim:.2f} | ~{rate:.0f} |"
+            f"{1e3 * j_sim:.1f} | {1e3 * j_dds:.1f} | {j_dds / j_sim:.2f} | ~{rate:.0f} | "
+            f"{100 * missed:.1f} % | {trips} |"
         )
+    lines += ["", summary(rows)]
     return "\n".join(lines) + "\n"
+
+
+REAL_TIME = 0.95
+"""An episode's sim robot kept real time: at least this share of its steps/s, no watchdog
+trip. A robot that falls behind the wall clock (CPU starved) is no model of a G1."""
+
+
+def summary(rows) -> str:
+    """Per task: the palm ratio's median and range and how many episodes lie within 10 % of in
+    process (|ratio − 1| ≤ 0.1), over all episodes and over those whose robot kept real time."""
+    out = [
+        "| task | episodes | palm ratio median | min | max | within 10 % | robot in real time "
+        "| of them within 10 % | their median ratio |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task in dict.fromkeys(r[0] for r in rows):
+        mine = [e for e in rows if e[0] == task]
+        r = np.array([e[4][0] / e[3][0] for e in mine])
+        rt = np.array([e[5][0] >= REAL_TIME * 500 and e[5][2] == 0 for e in mine])
+        ok = np.abs(r - 1) <= 0.1
+        med = f"{np.median(r[rt]):.2f}" if rt.any() else "–"
+        out.append(
+            f"| {task} | {len(r)} | {np.median(r):.2f} | {r.min():.2f} | {r.max():.2f} | "
+            f"{int(ok.sum())} | {int(rt.sum())} | {int((ok & rt).sum())} | {med} |"
+        )
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

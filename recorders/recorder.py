@@ -307,7 +307,7 @@ class Recorder:
         reset: the attachment is that model) and write its opening records and state.
         ``labels``: the ticks carry the tick table's optional fields (the DAgger labels of
         ``TickRecord.expert_*``); without, those are neither packed nor written. ``link``: the
-        ticks carry ``TickRecord.link`` (a robot over DDS: state age, counts, weight)."""
+        ticks carry ``TickRecord.link`` (a robot over DDS: state age, counts, weight, drops)."""
         self._check()
         self.start()
         names, parents, ids = tf_bodies(model)

@@ -197,7 +197,7 @@ class TeleopSim:
         nothing to release."""
 
     def link_state(self) -> np.ndarray | None:
-        """(4,) what a robot backend's link saw this tick (``TickRecord.link``); None here."""
+        """(5,) what a robot backend's link saw this tick (``TickRecord.link``); None here."""
         return None
 
     def close(self) -> None:

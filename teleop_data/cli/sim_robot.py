@@ -16,6 +16,8 @@ Serve the project's MuJoCo G1 (arms) as a DDS node the way a G1 serves its arms:
 rt/arm_sdk (unitree_hg LowCmd_), blend the command with the robot's own arm controller by the
 weight in motor_cmd[29].q, apply the PD and publish rt/lowstate (unitree_hg LowState_) at
 --rate Hz. With it `record-session --robot dds` runs end to end on one machine (docs/robot.md).
+The whole task scene is simulated (laid out with --seed); sim-only topics, never on a G1, carry
+its state to the loop's twin (sim/scene) and the loop's gripper closures to it (sim/grippers).
 """
 
 EPILOG = """\

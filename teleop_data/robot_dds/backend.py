@@ -63,6 +63,8 @@ class LinkStats:
     bad_crc: int = 0
     drops: int = 0
     scenes: int = 0  # sim/scene samples copied into the twin (the sim robot only)
+    trips: int = 0  # watchdog trips while commanding
+    rearms: int = 0  # re-arms after a trip (a fresh stream for rearm_after_s)
     published: int = 0
     dry_run_logged: int = 0
     overruns: int = 0  # ticks whose step started after its deadline
@@ -116,6 +118,8 @@ class DdsRobot(TeleopSim):
         self._world_qpos = np.setdiff1d(np.arange(self.model.nq), ix.qpos)
         self._world_dof = np.setdiff1d(np.arange(self.model.nv), ix.dof)
         self._fresh: Received | None = None  # newest state applied to the twin
+        self._fresh_since: float | None = None  # monotonic s since the stream is fresh again
+        self._may_rearm = False  # a watchdog trip (not a stop) may re-arm
         self._deadline = 0.0
         self._tau = np.zeros(14)
         self._closed = False
@@ -127,6 +131,7 @@ class DdsRobot(TeleopSim):
         layout = super().reset(seed)
         got = self._wait_for_state(self.link.startup_timeout_s)
         self.guard.arm(self.data.qpos[self.index.qpos])
+        self._may_rearm, self._fresh_since = False, None
         self._deadline = time.monotonic() + CONTROL_DT
         _log.info("link: fresh state (age %.1f ms), armed", 1e3 * (time.monotonic() - got.arrived))
         return layout
@@ -212,18 +217,42 @@ class DdsRobot(TeleopSim):
 
     def _watchdog(self) -> None:
         """Trip the guard on a state older than the bound or with a bad CRC (checked as it
-        arrived); a non-finite state trips it when read (:meth:`_read_state`). Cheap: it runs
-        between the controller's output and the publish."""
+        arrived); a non-finite state trips it when read (:meth:`_read_state`). After a trip,
+        a stream fresh again for ``rearm_after_s`` re-arms the guard at the measured pose (a
+        start as at an episode's: near command, ramp in). Cheap: it runs between the
+        controller's output and the publish."""
         got = self._inbox.latest()
         now = time.monotonic()
         age = now - got.arrived if got is not None else float("inf")
         self.stats.ages.append(age)
         if got is not None and not got.crc_ok:
-            self.guard.trip("watchdog: state with a bad CRC")
+            self._trip("watchdog: state with a bad CRC")
         elif age > self.link.state_timeout_s:
-            self.guard.trip(
+            self._trip(
                 f"watchdog: state {1e3 * age:.0f} ms old (> {1e3 * self.link.state_timeout_s:g})"
             )
+        elif self._fresh_since is None:
+            self._fresh_since = now
+        elif self._may_rearm and self.guard.phase == "off":
+            if now - self._fresh_since >= self.link.rearm_after_s - 1e-9:
+                self._rearm(now - self._fresh_since)
+
+    def _trip(self, reason: str) -> None:
+        if self.guard.phase in ("armed", "ramp_in", "active"):  # not yet tripped or stopped
+            self.stats.trips += 1
+            self._may_rearm = True
+        self._fresh_since = None
+        self.guard.trip(reason)
+
+    def _rearm(self, fresh_s: float) -> None:
+        _log.warning(
+            "link: state fresh again for %.2f s: re-armed at the measured pose (%s); the "
+            "command must come within %.2f rad of it (release and grip again) to ramp in",
+            fresh_s, self.guard.trip_reason, self.link.start_tolerance_rad,
+        )  # fmt: skip
+        self._may_rearm = False
+        self.stats.rearms += 1
+        self.guard.arm(self.data.qpos[self.index.qpos])
 
     def _send(self, out: Outgoing) -> None:
         self.stats.last = out
@@ -255,7 +284,7 @@ class DdsRobot(TeleopSim):
         self.stats.states, self.stats.bad_crc = self._inbox.count, self._inbox.bad_crc
         if got is not None and got is not self._fresh and got.crc_ok:
             if not self._apply_state(got):
-                self.guard.trip("watchdog: state with a non-finite value")
+                self._trip("watchdog: state with a non-finite value")
 
     def link_state(self) -> np.ndarray:
         """(5,) this tick's link: the newest state's age when the command went out (s), states
@@ -270,6 +299,7 @@ class DdsRobot(TeleopSim):
     def release(self, timeout_s: float = 1.0) -> None:
         """Ramp the weight to 0 holding the last safe command (≤ ``ramp_out_s`` + one tick),
         then stop publishing. Idempotent; the next :meth:`reset` arms again."""
+        self._may_rearm = False  # a stop latches until the next reset
         self.guard.trip("stop")
         end = time.monotonic() + timeout_s
         while self.guard.phase == "ramp_out" and time.monotonic() < end:

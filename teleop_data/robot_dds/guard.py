@@ -9,7 +9,9 @@ Phases of one episode (the weight is ``motor_cmd[29].q``, 0 the robot's own cont
 - ``ramp_out``: the watchdog tripped (state older than ``state_timeout_s``, a bad CRC or a
   non-finite state) or a stop was asked: the last safe command is held while the weight falls
   to 0 over ``ramp_out_s`` (from wherever it was).
-- ``off``: weight 0, the last safe command held; latched until the next :meth:`arm`.
+- ``off``: weight 0, the last safe command held; latched until the next :meth:`arm` (an
+  episode's start; after a watchdog trip also a state stream fresh again for
+  ``rearm_after_s``, :class:`~teleop_data.robot_dds.backend.DdsRobot`).
 
 Whatever the phase, an outgoing command is finite, inside the joint range less
 ``joint_margin``, within ``max_step_rad`` of the previous one and within ±τ_lim; a non-finite
@@ -41,6 +43,7 @@ class LinkSafetyConfig:
     max_step_rad: float = 0.15  # per tick, as SafetyConfig's
     joint_margin: float = 0.02  # as SafetyConfig's
     state_period_ms: float = 2.0  # the robot's rt/lowstate period (500 Hz), for counting drops
+    rearm_after_s: float = 1.0  # after a watchdog trip, fresh state this long re-arms
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

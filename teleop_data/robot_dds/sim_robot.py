@@ -54,6 +54,9 @@ from teleop_data.robot_dds.transport import (
 )
 from teleop_data.sim import TeleopSim
 
+MAX_CATCH_UP = 10
+"""Periods (20 ms at 500 Hz) a late sim robot steps at once to keep to the wall clock."""
+
 
 @dataclass(frozen=True)
 class SimRobotConfig:
@@ -104,6 +107,7 @@ class SimRobot:
         self._stepped: ArmCommand | None = None  # the command of the last physics step
         self.applied: collections.deque[ArmCommand] = collections.deque(maxlen=100_000)
         self.rejected = 0
+        self.lost_periods = 0  # periods not simulated (more than MAX_CATCH_UP late)
         self.grippers = np.zeros(2)
         part = participant(config.dds)
         self._writer = RawWriter(part, LOWSTATE_TOPIC, LowState_)
@@ -153,8 +157,9 @@ class SimRobot:
             tau = c.weight * sdk + (1.0 - c.weight) * tau
         return np.clip(tau, -TORQUE_LIMITS, TORQUE_LIMITS)
 
-    def step_once(self) -> None:
-        """One period: PD of the command in force, one physics step, state out."""
+    def step_once(self, publish: bool = True) -> None:
+        """One period: PD of the command in force, one physics step, state out (unless
+        ``publish`` is False: a period made up after a late wake-up)."""
         c = self.command
         if c is not None and c is not self._stepped:
             self._stepped = c
@@ -172,7 +177,8 @@ class SimRobot:
         d.ctrl[ix.act_ff] = tau + self.sim.kd * d.qvel[ix.dof]
         mujoco.mj_step(m, d)
         self.steps += 1
-        self._publish(tau)
+        if publish:
+            self._publish(tau)
 
     def _publish(self, tau: np.ndarray) -> None:
         if not self.publishing.is_set():
@@ -191,19 +197,27 @@ class SimRobot:
         self._scene_writer.write(encode_scene(tick_ms, d.qpos, d.qvel))
 
     def run(self, duration_s: float | None = None) -> None:
-        """Serve at ``rate_hz`` until :attr:`stop` is set (or ``duration_s`` passes); a period
-        that overruns is not made up (the clock restarts)."""
+        """Serve at ``rate_hz`` until :attr:`stop` is set (or ``duration_s`` passes). Physics
+        keeps to the wall clock as a robot's does: after a late wake-up the periods missed are
+        stepped at once and one state goes out after them (its ``tick`` jumps: the loop counts
+        the states missed); more than ``MAX_CATCH_UP`` periods late, the rest are given up
+        (counted in :attr:`lost_periods`: the simulated time then lags the wall clock)."""
         period = 1.0 / self.config.rate_hz
         t_end = math.inf if duration_s is None else time.monotonic() + duration_s
         deadline = time.monotonic()
         while not self.stop.is_set() and time.monotonic() < t_end:
-            self.step_once()
-            deadline += period
+            late = time.monotonic() - deadline
+            n = 1 + int(late / period) if late > 0 else 1
+            if n > MAX_CATCH_UP:
+                self.lost_periods += n - MAX_CATCH_UP
+                deadline += (n - MAX_CATCH_UP) * period
+                n = MAX_CATCH_UP
+            for k in range(n):
+                self.step_once(publish=k == n - 1)
+            deadline += n * period
             delay = deadline - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -period:
-                deadline = time.monotonic()
 
     def close(self) -> None:
         self.stop.set()

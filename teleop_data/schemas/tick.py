@@ -162,7 +162,8 @@ TICK_FIELDS: tuple[TickField, ...] = (
         "link",
         "doubles",
         "robot over DDS: newest rt/lowstate age at the command (s), states received, states "
-        "with a bad CRC, the arm_sdk weight sent; absent in sim",
+        "with a bad CRC, the arm_sdk weight sent, states missed (gaps in their tick); absent "
+        "in sim",
         LINK_WIDTH,
         column="",
         optional=True,

@@ -120,6 +120,49 @@ def test_silence_trips_the_watchdog_within_a_tick_of_the_bound(robot, dds) -> No
         sim.close()
 
 
+REARM = LinkSafetyConfig(
+    ramp_in_s=0.2, ramp_out_s=0.4, startup_timeout_s=3.0, rearm_after_s=0.3, state_timeout_s=0.2
+)  # a 0.2 s bound: a scheduling hiccup of this busy machine is no trip here
+
+
+def test_a_fresh_stream_after_a_trip_rearms_and_ramps_in_from_the_measured_pose(robot, dds):
+    loop, sim = _loop(dds, link=REARM)
+    try:
+        _active(loop, sim)
+        robot.publishing.clear()
+        _until_tripped(loop, sim)
+        _assert_ramped_out(loop, sim, robot)
+        robot.publishing.set()  # the stream comes back
+        ticks = 0
+        while sim.stats.rearms == 0 and ticks < 50:
+            loop.tick()
+            ticks += 1
+        # 0.3 s of fresh state = 15 ticks, +2 for the first fresh state and the tick's edge
+        assert sim.stats.rearms == 1 and ticks <= 15 + 2, ticks
+        assert sim.stats.trips == 1 and sim.guard.phase in ("armed", "ramp_in")
+        q = sim.joint_state()[0]  # a command at the measured pose ramps in from weight 0
+        weights = [sim.step(q, np.zeros(14), np.zeros(2)) and sim.stats.last.weight]
+        weights += [sim.step(q, np.zeros(14), np.zeros(2)) and sim.stats.last.weight]
+        assert sim.guard.phase == "ramp_in"
+        assert weights == pytest.approx([CONTROL_DT / 0.2, 2 * CONTROL_DT / 0.2], abs=0.11), weights
+        _assert_all_applied_within_limits(robot, sim)
+    finally:
+        sim.close()
+
+
+def test_a_stop_never_rearms(robot, dds) -> None:
+    loop, sim = _loop(dds, link=REARM)
+    try:
+        _active(loop, sim)
+        sim.release()  # the episode's end or an e-stop: latched until the next reset
+        for _ in range(30):  # 0.6 s of fresh state, twice rearm_after_s
+            loop.tick()
+        assert sim.guard.phase == "off" and sim.stats.rearms == 0
+        assert robot.command.weight == 0.0
+    finally:
+        sim.close()
+
+
 def test_a_bad_crc_trips_the_watchdog(robot, dds) -> None:
     loop, sim = _loop(dds)
     try:
