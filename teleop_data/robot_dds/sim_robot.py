@@ -15,8 +15,9 @@ a non-finite field is ignored (counted); the last good one stays in force, as on
 releases the arms but the weight.
 
 Sim only (:mod:`teleop_data.robot_dds.sim_topics`): the whole task scene is simulated (objects,
-door, grippers); the grippers follow the newest ``sim/grippers`` closures and every state
-period also goes out as ``sim/scene`` (qpos, qvel), so the loop's twin sees the objects move.
+door, grippers); the grippers follow the newest ``sim/grippers`` closures and at
+:data:`SCENE_RATE_HZ` the state also goes out as ``sim/scene`` (qpos, qvel), so the loop's
+twin sees the objects move.
 """
 
 from __future__ import annotations
@@ -56,6 +57,9 @@ from teleop_data.sim import TeleopSim
 
 MAX_CATCH_UP = 10
 """Periods (20 ms at 500 Hz) a late sim robot steps at once to keep to the wall clock."""
+SCENE_RATE_HZ = 100.0
+"""``sim/scene`` rate (with the state of that period): twice the loop's 50 Hz is enough, and
+a fifth of the encoding work at 500 Hz."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,7 @@ class SimRobot:
         self.applied: collections.deque[ArmCommand] = collections.deque(maxlen=100_000)
         self.rejected = 0
         self.lost_periods = 0  # periods not simulated (more than MAX_CATCH_UP late)
+        self._scene_step = -(10**9)  # the step of the last sim/scene
         self.grippers = np.zeros(2)
         part = participant(config.dds)
         self._writer = RawWriter(part, LOWSTATE_TOPIC, LowState_)
@@ -194,7 +199,9 @@ class SimRobot:
         if self.delay_s > 0:
             time.sleep(self.delay_s)
         self._writer.write(raw)
-        self._scene_writer.write(encode_scene(tick_ms, d.qpos, d.qvel))
+        if self.steps - self._scene_step >= self.config.rate_hz / SCENE_RATE_HZ - 1e-9:
+            self._scene_step = self.steps
+            self._scene_writer.write(encode_scene(tick_ms, d.qpos, d.qvel))
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve at ``rate_hz`` until :attr:`stop` is set (or ``duration_s`` passes). Physics

@@ -5,7 +5,7 @@ A G1's ``rt/lowstate`` carries the robot's joints, nothing about the world aroun
 topics and types). Against the sim robot two topics of the project's own close that gap, so an
 episode over DDS sees the same scene as one in process:
 
-- ``sim/scene`` (sim robot → loop, every state period, with the ``rt/lowstate`` tick): the sim
+- ``sim/scene`` (sim robot → loop, 100 Hz, with that state's ``rt/lowstate`` tick): the sim
   robot's whole MuJoCo ``qpos`` / ``qvel`` (objects, door, fingers, arms). The loop's twin
   copies everything but the arm joints from it (those still come from ``rt/lowstate``).
 - ``sim/grippers`` (loop → sim robot, every tick once a ``sim/scene`` was seen): the two
