@@ -196,8 +196,8 @@ def test_a_recording_without_labels_packs_no_optional_slots() -> None:
     base = CONTROL_TICK.without_optional()
     assert [f.number for f in base.fields] == list(range(1, 20))  # the /1 tick
     widths = sum(f.width for f in CONTROL_TICK.optional)
-    # the DAgger labels (2 × 14) and the DDS link (4)
-    assert widths == 28 + 4 and TickLayout(3, base).fixed == TickLayout(3).fixed - widths
+    # the DAgger labels (2 × 14) and the DDS link (5)
+    assert widths == 28 + 5 and TickLayout(3, base).fixed == TickLayout(3).fixed - widths
     assert message_class(base) is v1.ControlTick  # a subset of the generated class's fields
 
 
@@ -208,6 +208,6 @@ def test_a_robot_session_packs_the_link_and_no_labels() -> None:
     link = CONTROL_TICK.with_optional(LINK_FIELDS)
     assert [f.name for f in link.optional] == ["link"]
     base = CONTROL_TICK.without_optional()
-    assert TickLayout(3, link).fixed == TickLayout(3, base).fixed + 4
+    assert TickLayout(3, link).fixed == TickLayout(3, base).fixed + 5
     with pytest.raises(KeyError, match="not optional tick fields"):
         CONTROL_TICK.with_optional(("q",))
