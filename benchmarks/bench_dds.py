@@ -2,20 +2,20 @@
 
 The sim robot runs in its own process (as a robot would), serving rt/lowstate at 500 Hz; the
 teleop loop (scripted operator, clutch, safety, ``ik``, the command guard) runs in this one,
-paced to 50 Hz. Latency has two parts, measured on each side of the wire:
-
-- publish: the safe command handed to the robot (``controller.sync``, as in bench_webxr) to
-  the ``rt/arm_sdk`` write (guard, encode, CRC), monotonic clock;
-- wire + apply: the write (DDS source timestamp) to the sim robot applying the command in its
-  500 Hz loop (so up to one 2 ms period of waiting), wall clock of the same machine.
+paced to 50 Hz. End-to-end latency is measured directly on one clock (the machine's wall
+clock, both processes on it): each tick's command carries, as its DDS source timestamp, the
+moment the loop handed the safe controller output to the robot (``controller.sync``, as in
+bench_webxr); the sim robot notes when it put the command in force (taken on arrival, decoded,
+CRC-checked) and when its first physics step with it began (up to one 2 ms period later). The
+publish part (sync → ``rt/arm_sdk`` write: guard, encode, CRC) is shown too (monotonic clock).
 
 Tracking: the mean palm tracking error (cm, engaged ticks, teleop_data.metrics) of ``ik`` over
 DDS against ``ik`` in process, same tasks and seeds, the DDS episode capped at --max-seconds and
-the in-process one at the same number of ticks. Over DDS the grippers are not commanded
-(arm_sdk carries arms only) and the twin's objects do not move, so the operator's path differs
-after a grasp; the error compares the arms' following of the same kind of motion.
+the in-process one at the same number of ticks. The sim robot lays out the task with the
+episode's seed and simulates the whole scene; the twin mirrors its objects over the sim-only
+``sim/scene`` and commands its grippers on ``sim/grippers`` (docs/robot.md).
 
-    python benchmarks/bench_dds.py --seconds 20 --episodes 2 --max-seconds 20
+    python benchmarks/bench_dds.py --episodes 10 --max-seconds 20    # writes docs/benchmarks.md
 """
 
 from __future__ import annotations
@@ -38,18 +38,20 @@ from teleop_data.sim import TeleopSim
 TASKS = ("pick_place", "door", "bimanual_insert")
 
 
-def serve(task: str, domain: int, conn) -> None:
-    """The sim robot process: serve until told, send back the wire+apply latencies (s), its
-    steps and the seconds it served."""
+def serve(task: str, seed: int, domain: int, conn) -> None:
+    """The sim robot process (``task`` laid out with ``seed``): serve until told, send back
+    each applied command's (source, in force, first stepped) Unix ns, its steps and the
+    seconds it served."""
     from teleop_data.robot_dds.sim_robot import SimRobot, SimRobotConfig
     from teleop_data.robot_dds.transport import DdsConfig
 
-    robot = SimRobot(SimRobotConfig(task=task, dds=DdsConfig(domain, "lo")))
+    robot = SimRobot(SimRobotConfig(task=task, seed=seed, dds=DdsConfig(domain, "lo")))
     conn.send("ready")
     t0 = time.monotonic()
     while not conn.poll():
         robot.run(0.5)
-    conn.send((list(robot.latencies_s), robot.steps, time.monotonic() - t0))
+    times = [(c.source_ns, c.in_force_ns, c.stepped_ns) for c in robot.applied]
+    conn.send((times, robot.steps, time.monotonic() - t0))
     robot.close()
 
 
@@ -57,7 +59,7 @@ class TimedController:
     """Wraps a controller and notes when each tick's safe command goes to the robot."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.name, self.t_sync = inner, inner.name, 0.0
+        self.inner, self.name, self.t_sync, self.t_sync_ns = inner, inner.name, 0.0, 0
 
     def reset(self, q) -> None:
         self.inner.reset(q)
@@ -66,45 +68,53 @@ class TimedController:
         return self.inner.act(obs, active)
 
     def sync(self, q_command) -> None:
-        self.t_sync = time.monotonic()
+        self.t_sync, self.t_sync_ns = time.monotonic(), time.time_ns()
         self.inner.sync(q_command)
 
 
-def start_robot(task: str, domain: int):
+def start_robot(task: str, seed: int, domain: int):
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
-    p = ctx.Process(target=serve, args=(task, domain, child), daemon=True)
+    p = ctx.Process(target=serve, args=(task, seed, domain, child), daemon=True)
     p.start()
     assert parent.recv() == "ready"
     return p, parent
 
 
-def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list | None):
-    """One DDS episode against a fresh sim robot process: (metrics, wire latencies s, steps)."""
+def dds_episode(task: str, seed: int, domain: int, max_ticks: int, publish: list):
+    """One DDS episode against a fresh sim robot process: (tracking, [(in force, stepped)
+    end-to-end latency s of each tick's command], (robot steps/s, share of states missed,
+    watchdog trips), ticks)."""
     from teleop_data.controllers import make_controller
     from teleop_data.loop import TeleopLoop
     from teleop_data.robot_dds.backend import DdsRobot
     from teleop_data.robot_dds.transport import DdsConfig
 
-    proc, conn = start_robot(task, domain)
+    proc, conn = start_robot(task, seed, domain)
     sim = DdsRobot(task, dds=DdsConfig(domain, "lo"))
     ctl = TimedController(make_controller("ik"))
-    if publish is not None:
-        write = sim._writer.write
+    write, ticks_sent = sim._writer.write, set()
 
-        def timed_write(raw: bytes) -> None:
+    def timed_write(raw: bytes) -> None:
+        if sim.guard.phase in ("ramp_in", "active"):  # a tick's command, not the release
+            write(raw, source_ns=ctl.t_sync_ns)
+            publish.append(time.monotonic() - ctl.t_sync)
+            ticks_sent.add(ctl.t_sync_ns)
+        else:
             write(raw)
-            if sim.guard.phase in ("ramp_in", "active"):  # a tick's command, not the release
-                publish.append(time.monotonic() - ctl.t_sync)
 
-        sim._writer.write = timed_write
+    sim._writer.write = timed_write
     loop = TeleopLoop(sim, ctl, make_operator(task))
     recs = run_ticks(loop, seed, max_ticks)
     sim.close()
     conn.send("stop")
-    lat, steps, served_s = conn.recv()
+    times, steps, served_s = conn.recv()
     proc.join(timeout=30)
-    return tracking(recs), lat, steps / served_s, len(recs)
+    lat = [((f - s) * 1e-9, (st - s) * 1e-9 if st else np.nan)
+           for s, f, st in times if s in ticks_sent]  # fmt: skip
+    st = sim.stats
+    link = (steps / served_s, st.drops / max(1, st.drops + st.states), st.trips)
+    return tracking(recs), lat, link, len(recs)
 
 
 def run_ticks(loop, seed: int, max_ticks: int) -> list:
@@ -147,7 +157,8 @@ def sim_episode(task: str, seed: int, max_ticks: int) -> tuple[float, float]:
 
 
 def pct(a, q) -> float:
-    return float(np.percentile(np.asarray(a) * 1e3, q))
+    a = np.asarray(a, dtype=float)
+    return float(np.percentile(a[np.isfinite(a)] * 1e3, q))
 
 
 def main() -> None:
@@ -155,23 +166,34 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--max-seconds", type=float, default=20.0)
     p.add_argument("--domain", type=int, default=42)
-    p.add_argument("--no-write", action="store_true")
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--no-write", action="store_true", help="print only (default: write the "
+                   "table between the dds markers of docs/benchmarks.md)")  # fmt: skip
     args = p.parse_args()
+    args.load = load()
     max_ticks = int(args.max_seconds / 0.02)
     publish: list[float] = []
-    wire: list[float] = []
+    wire: list[tuple[float, float]] = []
     rows = []
-    for task in TASKS:
-        for seed in range(args.episodes):
-            e_dds, lat, steps, n = dds_episode(task, seed, args.domain, max_ticks, publish)
+    for task in args.tasks:
+        for seed in range(args.first_seed, args.first_seed + args.episodes):
+            e_dds, lat, link, n = dds_episode(task, seed, args.domain, max_ticks, publish)
             wire += lat
             e_sim = sim_episode(task, seed, n)
-            rows.append((task, seed, n, e_sim, e_dds, steps))
-            print(task, seed, n, f"sim {e_sim}, dds {e_dds}, {steps:.0f} steps/s")
+            rows.append((task, seed, n, e_sim, e_dds, link))
+            print(task, seed, n, f"sim {e_sim}, dds {e_dds}, link {link}", flush=True)
     body = report(args, rows, publish, wire)
     print(body)
     if not args.no_write:
         write_section("dds", body)
+
+
+def load() -> str:
+    """The 1, 5 and 15 min load averages."""
+    import os
+
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def report(args, rows, publish, wire) -> str:
@@ -183,32 +205,65 @@ def report(args, rows, publish, wire) -> str:
         "own process at 500 Hz, the loop at 50 Hz; a shared 2-core machine (training runs "
         "beside it), so these are upper bounds.",
         "",
-        "| latency part | commands | median ms | p99 ms | max ms |",
+        f"Load: load average (1, 5, 15 min) {args.load} at the start.",
+        "",
+        "| latency (one clock) | commands | median ms | p99 ms | max ms |",
         "|---|---|---|---|---|",
     ]
-    for name, a in (("publish (sync → write)", publish), ("wire + apply (write → applied)", wire)):
-        lines.append(
-            f"| {name} | {len(a)} | {pct(a, 50):.3f} | {pct(a, 99):.3f} | {pct(a, 100):.3f} |"
-        )
+    w = np.array(wire, dtype=float).reshape(-1, 2)
+    parts = (
+        ("end to end: controller output → in force in the sim robot", w[:, 0]),
+        ("end to end: controller output → its first physics step", w[:, 1]),
+        ("of it, publish (controller output → rt/arm_sdk write)", publish),
+    )
+    for name, a in parts:
+        n = int(np.isfinite(np.asarray(a, dtype=float)).sum())
+        lines.append(f"| {name} | {n} | {pct(a, 50):.3f} | {pct(a, 99):.3f} | {pct(a, 100):.3f} |")
     lines += [
         "",
-        "End to end (controller output → applied) is bounded by the sum: median "
-        f"≤ {pct(publish, 50) + pct(wire, 50):.2f} ms, p99 ≤ {pct(publish, 99) + pct(wire, 99):.2f}"
-        " ms (targets: 2 ms, 5 ms).",
+        "Targets: median ≤ 2 ms, p99 ≤ 5 ms (controller output → the sim robot applying it).",
         "",
         "Palm tracking (cm, target vs palm, engaged ticks) and joint tracking (mrad, mean "
         "|q_command − q|), `ik` in process vs over DDS:",
         "",
         "| task | seed | ticks | palm in process | palm over DDS | ratio | joint in process | "
-        "joint over DDS | ratio | robot steps/s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "joint over DDS | ratio | robot steps/s | states missed | watchdog trips |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for task, seed, n, (p_sim, j_sim), (p_dds, j_dds), rate in rows:
+    for task, seed, n, (p_sim, j_sim), (p_dds, j_dds), (rate, missed, trips) in rows:
         lines.append(
             f"| {task} | {seed} | {n} | {p_sim:.2f} | {p_dds:.2f} | {p_dds / p_sim:.2f} | "
-            f"{1e3 * j_sim:.1f} | {1e3 * j_dds:.1f} | {j_dds / j_sim:.2f} | ~{rate:.0f} |"
+            f"{1e3 * j_sim:.1f} | {1e3 * j_dds:.1f} | {j_dds / j_sim:.2f} | ~{rate:.0f} | "
+            f"{100 * missed:.1f} % | {trips} |"
         )
+    lines += ["", summary(rows)]
     return "\n".join(lines) + "\n"
+
+
+REAL_TIME = 0.95
+"""An episode's sim robot kept real time: at least this share of its steps/s, no watchdog
+trip. A robot that falls behind the wall clock (CPU starved) is no model of a G1."""
+
+
+def summary(rows) -> str:
+    """Per task: the palm ratio's median and range and how many episodes lie within 10 % of in
+    process (|ratio − 1| ≤ 0.1), over all episodes and over those whose robot kept real time."""
+    out = [
+        "| task | episodes | palm ratio median | min | max | within 10 % | robot in real time "
+        "| of them within 10 % | their median ratio |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task in dict.fromkeys(r[0] for r in rows):
+        mine = [e for e in rows if e[0] == task]
+        r = np.array([e[4][0] / e[3][0] for e in mine])
+        rt = np.array([e[5][0] >= REAL_TIME * 500 and e[5][2] == 0 for e in mine])
+        ok = np.abs(r - 1) <= 0.1
+        med = f"{np.median(r[rt]):.2f}" if rt.any() else "–"
+        out.append(
+            f"| {task} | {len(r)} | {np.median(r):.2f} | {r.min():.2f} | {r.max():.2f} | "
+            f"{int(ok.sum())} | {int(rt.sum())} | {int((ok & rt).sum())} | {med} |"
+        )
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from teleop_data.robot import CONTROL_DT, TORQUE_LIMITS
 from teleop_data.safety import InputVerdict, SafetyConfig, SafetyLayer
 from teleop_data.sim import SceneState, TeleopSim
 from teleop_data.vr_input import (
+    ESTOP_BUTTONS,
     EVENT_BUTTONS,
     BimanualClutch,
     ButtonEdges,
@@ -60,7 +61,7 @@ class TickRecord:
     success: bool  # success condition held long enough (latched)
     expert_q_command: np.ndarray | None = None  # (14,) DAgger label, rad (None: no expert)
     expert_tau_ff: np.ndarray | None = None  # (14,) DAgger label, N·m (None: no expert)
-    link: np.ndarray | None = None  # (4,) a robot over DDS: state age s, states, bad CRCs, weight
+    link: np.ndarray | None = None  # (5,) over DDS: state age s, states, bad CRCs, weight, drops
 
 
 MAX_DEVICE_LEAD_S = 10.0
@@ -92,6 +93,7 @@ class EpisodeStatus:
     success_streak: int = 0
     events: list[tuple[float, str]] = field(default_factory=list)
     frames_dropped: int = 0  # frames whose device time leapt (see MAX_DEVICE_LEAD_S)
+    estop: str | None = None  # the button that asked for the e-stop (ESTOP_BUTTONS)
 
 
 EXPERT_DRAW_STREAM = 0xDA66E5
@@ -180,6 +182,8 @@ class TeleopLoop:
             for b in self.buttons.update(f):
                 if b in EVENT_BUTTONS:
                     events.append(EVENT_BUTTONS[b])
+                elif b in ESTOP_BUTTONS and self.status.estop is None:
+                    self.status.estop = b
         if frames:
             newest = frames[-1]
             states = self.clutch.update(newest, scene.hand_pos, scene.hand_quat)
@@ -317,8 +321,13 @@ class TeleopLoop:
 
     @property
     def done(self) -> bool:
-        """The operator ended the episode, or its time ran out."""
-        return self.status.outcome is not None or self.sim.t >= self.sim.task.max_duration_s - 1e-9
+        """The operator ended the episode (or pressed the e-stop), or its time ran out."""
+        st = self.status
+        return (
+            st.outcome is not None
+            or st.estop is not None
+            or self.sim.t >= self.sim.task.max_duration_s - 1e-9
+        )
 
     def run_episode(self, seed: int, on_tick=None) -> EpisodeStatus:
         """Reset with ``seed`` and tick until done; ``on_tick(record)`` sees every tick."""

@@ -42,6 +42,9 @@ EVENT_BUTTONS: dict[str, str] = {
     "Y": "mark_fail",
 }
 """Episode controls on the controllers' face buttons (right A/B, left X/Y)."""
+ESTOP_BUTTONS: frozenset[str] = frozenset({"left_thumbstick", "right_thumbstick"})
+"""Either thumbstick click is the e-stop: the loop notes it (``EpisodeStatus.estop``) and
+ends the episode; a session then stops, a robot's arms ramp out (weight to 0)."""
 
 _NAN3 = np.full(3, np.nan)
 _NAN4 = np.full(4, np.nan)

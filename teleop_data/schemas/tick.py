@@ -94,7 +94,7 @@ class TickField:
 
 
 J = 14  # arm joints, teleop_data.robot.ARM_JOINTS order
-LINK_WIDTH = 4  # TickRecord.link: age s, states, bad CRCs, weight
+LINK_WIDTH = 5  # TickRecord.link: age s, states, bad CRCs, weight, drops
 
 TICK_FIELDS: tuple[TickField, ...] = (
     TickField(1, "sim_time", "double", "s, control time at the start of the tick", source="t"),
@@ -164,7 +164,8 @@ TICK_FIELDS: tuple[TickField, ...] = (
         "link",
         "doubles",
         "robot over DDS: newest rt/lowstate age at the command (s), states received, states "
-        "with a bad CRC, the arm_sdk weight sent; absent in sim",
+        "with a bad CRC, the arm_sdk weight sent, states missed (gaps in their tick); absent "
+        "in sim",
         LINK_WIDTH,
         column="",
         optional=True,
