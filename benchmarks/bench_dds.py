@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import sys
 import time
 from pathlib import Path
@@ -191,8 +192,6 @@ def main() -> None:
 
 def load() -> str:
     """The 1, 5 and 15 min load averages."""
-    import os
-
     return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
