@@ -40,6 +40,8 @@ machine (docs/design.md § Golden traces). The policy's int8 kernel is built wit
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from golden_batched import batched_traces
@@ -70,7 +72,14 @@ RERECORD = (
 FAST_MCAP = ("door__ik_dob__30N",)
 FAST_BATCHED = ("door__ik__0N", "door__ik_dob__30N", "door__policy-models-student__30N")
 FAST_SLOTS = ("door__ik_dob__30N",)
-"""The cases of the default run (a few seconds each); the others are marked slow."""
+"""The cases of the default run (a few seconds each); the others run only with ``GOLDEN_ALL=1``
+(``GOLDEN_ALL=1 uv run --locked pytest tests/golden``: 49 more, ~6 min of CPU on the 2-core VM),
+so that the whole grid does not double the suite's time; the default run covers each path."""
+GOLDEN_ALL = os.environ.get("GOLDEN_ALL") == "1"
+_WHOLE_GRID = (
+    pytest.mark.slow,
+    pytest.mark.skipif(not GOLDEN_ALL, reason="the whole golden grid: set GOLDEN_ALL=1"),
+)
 
 BATCHED_ATOL: dict[str, float] = {
     "t": 0.0,
@@ -95,9 +104,7 @@ SUCCESS_LAG_TICKS = 1
 
 
 def _cases(fast: tuple[str, ...]) -> list:
-    return [
-        pytest.param(c, id=c.slug, marks=() if c.slug in fast else pytest.mark.slow) for c in CASES
-    ]
+    return [pytest.param(c, id=c.slug, marks=() if c.slug in fast else _WHOLE_GRID) for c in CASES]
 
 
 @pytest.fixture(scope="module")
