@@ -201,8 +201,8 @@ def report(args, rows, publish, wire) -> str:
         "",
         f"Machine: {machine()}. Command: `python benchmarks/bench_dds.py --episodes "
         f"{args.episodes} --max-seconds {args.max_seconds:g}`. Loopback, the sim robot in its "
-        "own process at 500 Hz, the loop at 50 Hz; a shared 2-core machine (training runs "
-        "beside it), so these are upper bounds.",
+        "own process at 500 Hz, the loop at 50 Hz; on a shared machine the load below says "
+        "what else ran (latency tails and watchdog trips grow with it).",
         "",
         f"Load: load average (1, 5, 15 min) {args.load} at the start.",
         "",
