@@ -133,12 +133,16 @@ def test_a_fresh_stream_after_a_trip_rearms_and_ramps_in_from_the_measured_pose(
         _until_tripped(loop, sim)
         _assert_ramped_out(loop, sim, robot)
         robot.publishing.set()  # the stream comes back
+        t0 = time.monotonic()
         ticks = 0
         while sim.stats.rearms == 0 and ticks < 50:
             loop.tick()
             ticks += 1
-        # 0.3 s of fresh state = 15 ticks, +2 for the first fresh state and the tick's edge
-        assert sim.stats.rearms == 1 and ticks <= 15 + 2, ticks
+        # It re-arms (within 50 ticks = 1 s at 50 Hz) and never before rearm_after_s of fresh
+        # state: a lower bound on the wall clock, which a slow machine can only make later (the
+        # tick count itself depends on how long the ticks took, so it is not asserted).
+        assert sim.stats.rearms == 1, ticks
+        assert time.monotonic() - t0 >= REARM.rearm_after_s
         assert sim.stats.trips == 1 and sim.guard.phase in ("armed", "ramp_in")
         q = sim.joint_state()[0]  # a command at the measured pose ramps in from weight 0
         weights = [sim.step(q, np.zeros(14), np.zeros(2)) and sim.stats.last.weight]
