@@ -30,16 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = (
-    "teleop_data",
-    "recorders",
-    "conversions",
-    "policies",
-    "finetune",
-    "reporting",
-    "benchmarks",
-    "scripts",
-)
+if str(ROOT / "scripts") not in sys.path:  # loaded by file path (the tests), not run as a script
+    sys.path.insert(0, str(ROOT / "scripts"))
+from long_functions import PACKAGES  # noqa: E402  (one list of the packages, the length check's)
+
 PLUGIN_SRC = "policies/src"
 """The plugin's import root: its modules are named from here (``lerobot_policy_teleop_lstm``)."""
 

@@ -5,21 +5,16 @@ into named steps, or state the reason with a ``# long: <reason>`` comment on its
 
 from __future__ import annotations
 
-import importlib.util
-import sys
+import subprocess
 from pathlib import Path
+
+from script_module import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _scan_module():
-    spec = importlib.util.spec_from_file_location(
-        "long_functions", ROOT / "scripts" / "long_functions.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("long_functions", mod)  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("long_functions")
 
 
 def test_no_function_over_80_lines_without_a_reason() -> None:
@@ -33,12 +28,23 @@ def test_no_function_over_80_lines_without_a_reason() -> None:
 def test_the_scan_covers_every_package() -> None:
     """Every top-level folder holding Python sources is scanned (tests/ and docs/ aside)."""
     mod = _scan_module()
-    folders = {
-        d.name
-        for d in ROOT.iterdir()
-        if d.is_dir() and not d.name.startswith(".") and next(d.rglob("*.py"), None) is not None
-    }
-    assert folders - {"tests", "docs"} == set(mod.PACKAGES)
+    assert _source_folders() - {"tests", "docs"} == set(mod.PACKAGES)
+
+
+def _source_folders() -> set[str]:
+    """Top-level folders with tracked Python files (git's view, so that ignored outputs such as
+    an ``outputs/`` scratch script do not count); without git, every folder holding one."""
+    try:
+        out = subprocess.run(
+            ["git", "ls-files", "*.py"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return {
+            d.name
+            for d in ROOT.iterdir()
+            if d.is_dir() and not d.name.startswith(".") and next(d.rglob("*.py"), None)
+        }
+    return {line.split("/")[0] for line in out.splitlines() if "/" in line}
 
 
 def test_the_scan_finds_a_long_function(tmp_path) -> None:

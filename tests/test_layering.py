@@ -5,21 +5,15 @@ dependency named with its reason (or in a command-line entry point)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
+
+from script_module import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _graph():
-    spec = importlib.util.spec_from_file_location(
-        "import_graph", ROOT / "scripts" / "import_graph.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("import_graph", mod)  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("import_graph")
 
 
 def _write(root: Path, files: dict[str, str]) -> None:
@@ -46,11 +40,7 @@ def test_imports_inside_functions_defer_only_heavy_or_optional_modules() -> None
 
 
 def test_the_scan_covers_the_function_length_packages() -> None:
-    spec = importlib.util.spec_from_file_location("lf", ROOT / "scripts" / "long_functions.py")
-    lf = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("lf", lf)
-    spec.loader.exec_module(lf)
-    assert _graph().PACKAGES == lf.PACKAGES
+    assert _graph().PACKAGES == load_script("long_functions").PACKAGES
 
 
 def test_a_deferred_circle_is_found(tmp_path) -> None:
