@@ -13,12 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
+from dds_processes import spawn, watch_weights
 
 from recorders.cli import record_main
 from teleop_data.cli.sim_robot import main as sim_robot_main
-from teleop_data.robot_dds.codec import decode_command
 from teleop_data.robot_dds.idl import LowCmd_
-from teleop_data.robot_dds.joints import WEIGHT_SLOT
 from teleop_data.robot_dds.transport import ARM_SDK_TOPIC, Inbox, participant
 
 REPO = Path(__file__).resolve().parents[2]
@@ -40,43 +39,20 @@ def test_sim_robot_rejects_a_bad_interface(capsys) -> None:
     assert "DdsConfig.interface must be an interface name or address" in capsys.readouterr().err
 
 
-def _spawn(module: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        cwd=REPO,
-        env=dict(os.environ),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-
-
-def _watch_weights(inbox: Inbox, until, timeout_s: float) -> list[tuple[float, float]]:
-    """(arrival s, weight) of each new rt/arm_sdk command until ``until(samples)``."""
-    seen, out, end = None, [], time.monotonic() + timeout_s
-    while time.monotonic() < end and not until(out):
-        got = inbox.latest()
-        if got is not None and got is not seen:
-            seen = got
-            out.append((got.arrived, float(decode_command(got.raw)[0].q[WEIGHT_SLOT])))
-        time.sleep(0.002)
-    return out
-
-
 def test_sigterm_ramps_the_arms_out_and_exits_cleanly(tmp_path, dds) -> None:
-    robot = _spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
+    robot = spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
     out = tmp_path / "rec"
-    rec = _spawn(
+    rec = spawn(
         "recorders.cli", "--robot", "dds", "--interface", "lo", "--domain", str(dds.domain),
         "--task", "pick_place", "--out", str(out), "--status-interval", "0.5",
     )  # fmt: skip
     inbox = Inbox(participant(dds), ARM_SDK_TOPIC, LowCmd_)
     try:
-        ramp = _watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 1.0, timeout_s=60)
+        ramp = watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 1.0, timeout_s=60)
         assert ramp and ramp[-1][1] == 1.0, (ramp[-3:], rec.poll(), robot.poll())
         t_sig = time.monotonic()
         rec.send_signal(signal.SIGTERM)
-        after = _watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 0.0, timeout_s=5)
+        after = watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 0.0, timeout_s=5)
         assert after and after[-1][1] == 0.0, after[-3:]
         # bound: one tick to see the stop + 0.4 s ramp; 0.5 s is the target, +0.3 s slack here
         assert after[-1][0] - t_sig < 0.8, after[-1][0] - t_sig
@@ -129,7 +105,7 @@ def test_kill_9_of_a_robot_session_loses_at_most_about_a_second(tmp_path, dds) -
     from recorders.reading import iter_messages
     from teleop_data.schemas import TOPIC_TICK
 
-    robot = _spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
+    robot = spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
     out = tmp_path / "rec"
     rec = subprocess.Popen(
         [sys.executable, "-m", "recorders.cli", "--robot", "dds", "--interface", "lo",
@@ -162,19 +138,19 @@ def test_killing_the_sim_robot_trips_the_watchdog_and_the_session_carries_on(tmp
     from recorders.reading import iter_messages
     from teleop_data.schemas import TOPIC_TICK
 
-    robot = _spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
+    robot = spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
     out = tmp_path / "rec"
-    rec = _spawn(
+    rec = spawn(
         "recorders.cli", "--robot", "dds", "--interface", "lo", "--domain", str(dds.domain),
         "--out", str(out), "--status-interval", "5",
     )  # fmt: skip
     inbox = Inbox(participant(dds), ARM_SDK_TOPIC, LowCmd_)
     try:
-        ramp = _watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 1.0, timeout_s=60)
+        ramp = watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 1.0, timeout_s=60)
         assert ramp and ramp[-1][1] == 1.0
         robot.kill()  # kill -9: rt/lowstate stops
         robot.wait(timeout=10)
-        after = _watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 0.0, timeout_s=5)
+        after = watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 0.0, timeout_s=5)
         assert after and after[-1][1] == 0.0  # the watchdog ramped the arms out
         time.sleep(0.5)
         assert rec.poll() is None  # the loop carries on (holding, weight 0)

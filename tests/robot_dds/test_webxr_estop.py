@@ -6,37 +6,21 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import re
 import signal
 import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
+from dds_processes import spawn, watch_weights
 
 from recorders.webxr.client import PageClient, frame, hand
 from teleop_data.loop import ESTOP_BUTTONS
-from teleop_data.robot_dds.codec import decode_command
 from teleop_data.robot_dds.idl import LowCmd_
-from teleop_data.robot_dds.joints import WEIGHT_SLOT
 from teleop_data.robot_dds.transport import ARM_SDK_TOPIC, Inbox, participant
 
-REPO = Path(__file__).resolve().parents[2]
 HOME_R, HOME_L = [0.2, 1.1, -0.35], [-0.2, 1.1, -0.35]
-
-
-def _spawn(module: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        cwd=REPO,
-        env=dict(os.environ),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
 
 
 class _Lines:
@@ -84,23 +68,12 @@ class _Page:
         self.thread.join(2)
 
 
-def _weights(inbox: Inbox, until, timeout_s: float) -> list[tuple[float, float]]:
-    seen, out, end = None, [], time.monotonic() + timeout_s
-    while time.monotonic() < end and not until(out):
-        got = inbox.latest()
-        if got is not None and got is not seen:
-            seen = got
-            out.append((got.arrived, float(decode_command(got.raw)[0].q[WEIGHT_SLOT])))
-        time.sleep(0.002)
-    return out
-
-
 @pytest.mark.slow  # two processes and a certificate (~10 s)
 def test_a_thumbstick_click_ramps_the_arms_out_and_exits_cleanly(tmp_path, dds) -> None:
     assert "right_thumbstick" in ESTOP_BUTTONS and "left_thumbstick" in ESTOP_BUTTONS
-    robot = _spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
+    robot = spawn("teleop_data.cli.sim_robot", "--interface", "lo", "--domain", str(dds.domain))
     out = tmp_path / "rec"
-    rec = _spawn(
+    rec = spawn(
         "recorders.cli", "--robot", "dds", "--interface", "lo", "--domain", str(dds.domain),
         "--input", "webxr", "--port", "0", "--cert-dir", str(tmp_path / "certs"),
         "--task", "pick_place", "--out", str(out), "--episodes", "3",
@@ -115,10 +88,10 @@ def test_a_thumbstick_click_ramps_the_arms_out_and_exits_cleanly(tmp_path, dds) 
         err.wait_for("press A on the right controller to start", timeout=30)
         time.sleep(0.3)
         page.press("A")
-        ramp = _weights(inbox, lambda s: bool(s) and s[-1][1] == 1.0, timeout_s=30)
+        ramp = watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 1.0, timeout_s=30)
         assert ramp and ramp[-1][1] == 1.0, (ramp[-3:], "".join(err.lines)[-2000:])
         t_press = page.press("thumbstick")
-        after = _weights(inbox, lambda s: bool(s) and s[-1][1] == 0.0, timeout_s=5)
+        after = watch_weights(inbox, lambda s: bool(s) and s[-1][1] == 0.0, timeout_s=5)
         assert after and after[-1][1] == 0.0, after[-3:]
         # bound: the frame's way in + one tick + the 0.4 s ramp; +0.4 s slack on a busy machine
         assert after[-1][0] - t_press < 0.9, after[-1][0] - t_press
